@@ -11,6 +11,8 @@ A model file has the sections below; every key is optional except ``game.env``::
     [human]
     beta = 1.0                               # β, Eq. 1
     depth = 1                                # d of the belief-space recursion
+    robot_model = "soft"                     # her model of the robot in her planning:
+                                             # "soft" (λ_R = robot.soft_rationality) or "argmax"
     [robot]
     beta_r = 1.0                             # β_R (defaults to human.beta)
     depth = 1                                # defaults to human.depth
@@ -41,6 +43,7 @@ import torch
 
 from .errors import GameValidationError, ModelFileError
 from .game import CIRLGame
+from .planning.belief_q import DEFAULT_ROBOT_MODEL, ROBOT_MODELS
 
 __all__ = [
     "HumanConfig",
@@ -58,6 +61,7 @@ __all__ = [
 class HumanConfig:
     beta: float = 1.0
     depth: int = 1
+    robot_model: str = DEFAULT_ROBOT_MODEL
 
 
 @dataclass
@@ -129,6 +133,14 @@ class ModelConfig:
     @property
     def robot_depth(self) -> int:
         return self.human.depth if self.robot.depth is None else self.robot.depth
+
+    @property
+    def planner_options(self) -> dict:
+        """The human's model of the robot inside her planning, as keyword arguments of
+        :class:`~pfhdp_torch.planning.BeliefSpacePlanner` (docs/model.md §2.3): the
+        ``[human] robot_model`` reading with the tracker's λ_R (``[robot] soft_rationality``)."""
+        return {"robot_model": self.human.robot_model,
+                "soft_rationality": self.robot.soft_rationality}
 
 
 def _toml_value(v) -> str:
@@ -241,6 +253,9 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
     h, r, t, run = sections["human"], sections["robot"], sections["tracker"], sections["run"]
     h.beta = _check_number(f"{where}: [human]", "beta", h.beta, kind=float, minimum=0, strict=True)
     h.depth = _check_number(f"{where}: [human]", "depth", h.depth, kind=int, minimum=0)
+    if h.robot_model not in ROBOT_MODELS:
+        raise ModelFileError(f"{where}: [human] robot_model must be one of "
+                             f"{', '.join(repr(m) for m in ROBOT_MODELS)}, got {h.robot_model!r}")
     r.beta_r = _check_number(f"{where}: [robot]", "beta_r", r.beta_r, kind=float, minimum=0,
                              strict=True, allow_none=True)
     r.depth = _check_number(f"{where}: [robot]", "depth", r.depth, kind=int, minimum=0,

@@ -4,7 +4,9 @@
 
 The human plans with the depth-d belief-space Q (docs/model.md §2.3) evaluated at *her own
 estimate* b_H(b_R) of the robot's belief (docs/model.md §2.4); at depth ≥ 1 that makes her
-pedagogical. β is stored as log β so that it can be learned by gradients.
+pedagogical. Inside that recursion she models the robot's next actions by the planner's
+``robot_model`` (by default the same soft robot, rationality λ_R, as in her tracker).
+β is stored as log β so that it can be learned by gradients.
 """
 
 from __future__ import annotations
@@ -41,13 +43,18 @@ class BoltzmannHuman(nn.Module):
         planner: the belief-space planner (game, depth, Q*).
         beta: rationality β > 0 (Eq. 1); stored as ``log_beta``.
         learn_beta: make ``log_beta`` an ``nn.Parameter``.
+        robot_model, soft_rationality: her model of the robot inside her planning
+            (``"soft"`` with λ_R, or ``"argmax"``; docs/model.md §2.3); ``None`` keeps the
+            planner's. Given, the human plans with
+            ``planner.with_robot_model(robot_model, soft_rationality)``.
     """
 
-    def __init__(self, planner: BeliefSpacePlanner, *, beta: float = 1.0, learn_beta: bool = False):
+    def __init__(self, planner: BeliefSpacePlanner, *, beta: float = 1.0, learn_beta: bool = False,
+                 robot_model: str | None = None, soft_rationality: float | None = None):
         super().__init__()
         if not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta > 0):
             raise ValueError(f"beta must be a finite number > 0, got {beta!r}")
-        self.planner = planner
+        self.planner = planner.with_robot_model(robot_model, soft_rationality)
         log_beta = torch.tensor(math.log(beta), dtype=planner.game.dtype)
         if learn_beta:
             self.log_beta = nn.Parameter(log_beta)

@@ -12,7 +12,9 @@ a perfectly rational human: π(a_H | ·, θ) is uniform on the optimal actions u
 and when no θ is left the belief resets to the prior (the ECIRL rule).
 
 The *soft robot* (softmax of the Eq. 4 utility with rationality λ_R) is the human's
-model of the robot inside the tracker (Eq. 11); the acting robot stays argmax.
+model of the robot inside the tracker (Eq. 11) and, with the planner's default
+``robot_model="soft"``, inside her planning (docs/model.md §2.3); the acting robot stays
+argmax.
 """
 
 from __future__ import annotations
@@ -38,6 +40,10 @@ class BayesianRobot(nn.Module):
         beta_r: β_R, the rationality the robot ascribes to the human (Eq. 1 inside Eqs. 4, 6).
         soft_rationality: λ_R of the soft robot policy (Eq. 11), used by the tracker.
         human_model: ``"boltzmann"`` (Eq. 1) or ``"rational"`` (argmax, reset to prior).
+        robot_model: the model of the robot inside the modelled human's planning
+            (``"soft"`` with λ_R = ``soft_rationality``, or ``"argmax"``; docs/model.md
+            §2.3); ``None`` keeps the planner's. The robot's own action is the argmax of
+            Eq. 4 either way.
     """
 
     def __init__(
@@ -48,6 +54,7 @@ class BayesianRobot(nn.Module):
         soft_rationality: float = 20.0,
         human_model: str = "boltzmann",
         learn_beta: bool = False,
+        robot_model: str | None = None,
     ):
         super().__init__()
         if human_model not in _HUMAN_MODELS:
@@ -55,6 +62,8 @@ class BayesianRobot(nn.Module):
         for name, v in (("beta_r", beta_r), ("soft_rationality", soft_rationality)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if robot_model is not None:
+            planner = planner.with_robot_model(robot_model, soft_rationality)
         self.planner = planner
         self.human_model = human_model
         self.soft_rationality = float(soft_rationality)

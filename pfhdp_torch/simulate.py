@@ -58,8 +58,10 @@ def _build(cfg: ModelConfig, game: CIRLGame, *, beta: float | None, depth_h: int
     beta_h = cfg.human.beta if beta is None else beta
     beta_r = cfg.robot_beta if (beta is None or cfg.robot.beta_r is not None) else beta
     qstar = value_iteration(game)
-    plan_h = BeliefSpacePlanner(game, depth=depth_h, qstar=qstar)
-    plan_r = plan_h if depth_r == depth_h else BeliefSpacePlanner(game, depth=depth_r, qstar=qstar)
+    opts = cfg.planner_options  # the human's model of the robot in her planning
+    plan_h = BeliefSpacePlanner(game, depth=depth_h, qstar=qstar, **opts)
+    plan_r = plan_h if depth_r == depth_h else BeliefSpacePlanner(game, depth=depth_r,
+                                                                  qstar=qstar, **opts)
     human = BoltzmannHuman(plan_h, beta=beta_h)
     robot = BayesianRobot(plan_r, beta_r=beta_r, soft_rationality=cfg.robot.soft_rationality,
                           human_model=cfg.robot.human_model)

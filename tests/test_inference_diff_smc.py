@@ -53,9 +53,11 @@ def _game(dtype=F64) -> CIRLGame:
     return CIRLGame.from_tensors(dtype=dtype, **args)
 
 
-def _robot(game, beta_r=1.0) -> BayesianRobot:
-    return BayesianRobot(BeliefSpacePlanner(game, depth=1), beta_r=beta_r,
-                         soft_rationality=LAMBDA_R)
+def _robot(game, beta_r=1.0, robot_model="soft") -> BayesianRobot:
+    # one λ_R for the tracker's soft robot (Eq. 11) and the soft robot model in planning
+    planner = BeliefSpacePlanner(game, depth=1, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
+    return BayesianRobot(planner, beta_r=beta_r, soft_rationality=LAMBDA_R)
 
 
 def _history(seed=0, steps=STEPS):
@@ -100,7 +102,8 @@ def test_exact_atom_tracker_matches_naive_enumeration(case):
     # max differences 3e-8 (estimate) and 2e-7 (log-evidence), from the planners'
     # different value-iteration tolerances
     ngame = NaiveGame.from_arrays(**_arrays())
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 1.0)
+    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 1.0, robot_model="soft",
+                         soft_rationality=LAMBDA_R)
     atoms, probs = case["atoms"]
     exact, log_z = exact_tracker_posterior(naive.robot_model(1), atoms.numpy(), probs.numpy(),
                                            case["history"], soft_rationality=LAMBDA_R,

@@ -193,6 +193,17 @@ def _game_pair(name: str):
     return _cirl(arrays), NaiveGame.from_arrays(**arrays)
 
 
+ROBOT_MODELS = ("soft", "argmax")
+LAMBDA_R = 3.0  # the soft robot model's λ_R in these tests: far from the argmax limit
+
+
+def _naive_for(planner: BeliefSpacePlanner, ngame: NaiveGame, beta: float) -> NaiveBeliefQ:
+    """The naive solver with the planner's model of the robot (independent code)."""
+    return NaiveBeliefQ(ngame, naive_value_iteration(ngame), beta,
+                        robot_model=planner.robot_model,
+                        soft_rationality=planner.soft_rationality)
+
+
 def _naive_tables(naive: NaiveBeliefQ, k: int, s: int, b) -> dict:
     """q, log π_H ``[AH, AR, Θ]``, w ``[AR, Θ]``, util ``[AR]`` from the naive solver."""
     g = naive.game
@@ -205,13 +216,15 @@ def _naive_tables(naive: NaiveBeliefQ, k: int, s: int, b) -> dict:
     return {"q": q, "log_pi_h": np.log(pi), "w": w, "util": np.array(naive.util(k, s, b))}
 
 
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
 @pytest.mark.parametrize("depth", [0, 1, 2])
 @pytest.mark.parametrize("name", list(GAMES))
-def test_evaluate_matches_naive_recursion(name, depth):
+def test_evaluate_matches_naive_recursion(name, depth, robot_model):
     game, ngame = _game_pair(name)
     beta = 1.3
-    planner = BeliefSpacePlanner(game, depth=depth)
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), beta)
+    planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
+    naive = _naive_for(planner, ngame, beta)
     rng = np.random.default_rng(100 + depth)
     beliefs = _random_beliefs(rng, 4, game.num_thetas)
     states = np.repeat(np.arange(game.num_states), len(beliefs))
@@ -249,13 +262,15 @@ def test_evaluate_tensor_beta_matches_float_beta(depth):
         torch.testing.assert_close(got.q[i], alone.q[0], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
 @pytest.mark.parametrize("depth", [0, 1, 2])
 @pytest.mark.parametrize("name", ["stochastic", "terminal"])
-def test_evaluate_grouped_matches_naive_and_evaluate(name, depth):
+def test_evaluate_grouped_matches_naive_and_evaluate(name, depth, robot_model):
     # N beliefs sharing one state per group (a particle set): every (group, n) entry is
     # the naive recursion at (state[group], belief[group, n]); β as a float and per group.
     game, ngame = _game_pair(name)
-    planner = BeliefSpacePlanner(game, depth=depth)
+    planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
     rng = np.random.default_rng(200 + depth)
     G, N, TH_ = game.num_states, 4, game.num_thetas
     state = torch.arange(G)
@@ -268,7 +283,7 @@ def test_evaluate_grouped_matches_naive_and_evaluate(name, depth):
         assert out.util.shape == (G, N, game.num_actions_r)
         for g in range(G):
             b_g = float(beta) if isinstance(beta, float) else betas[g]
-            naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), b_g)
+            naive = _naive_for(planner, ngame, b_g)
             flat = planner.evaluate(torch.full((N,), g), belief[g], b_g)
             for n in range(N):
                 ref = _naive_tables(naive, depth, g, tuple(belief[g, n].tolist()))
@@ -321,7 +336,7 @@ def test_eq1_human_log_policy_gathers_the_observed_robot_action_and_theta():
     game, ngame = _game_pair("deterministic")
     planner = BeliefSpacePlanner(game, depth=1)
     human = BoltzmannHuman(planner, beta=1.7)
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 1.7)
+    naive = _naive_for(planner, ngame, 1.7)
     b = torch.as_tensor(_random_beliefs(np.random.default_rng(6), 4, game.num_thetas))
     s = torch.tensor([0, 1, 2, 1])
     a_r = torch.tensor([0, 2, 1, 1])
@@ -361,7 +376,7 @@ def test_eq4_robot_act_is_first_argmax_of_util(depth):
     game, ngame = _game_pair("terminal")
     planner = BeliefSpacePlanner(game, depth=depth)
     robot = BayesianRobot(planner, beta_r=0.8)
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 0.8)
+    naive = _naive_for(planner, ngame, 0.8)
     b = torch.as_tensor(_random_beliefs(np.random.default_rng(8), 5, game.num_thetas))
     for s in range(game.num_states):
         st_ = torch.full((5,), s)
@@ -402,7 +417,7 @@ def test_eq6_robot_update_is_normalised_pi_times_b(depth):
     game, ngame = _game_pair("stochastic")
     beta_r = 1.1
     robot = BayesianRobot(BeliefSpacePlanner(game, depth=depth), beta_r=beta_r)
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), beta_r)
+    naive = _naive_for(robot.planner, ngame, beta_r)
     rng = np.random.default_rng(10)
     b = torch.as_tensor(_random_beliefs(rng, 6, game.num_thetas))
     s = torch.as_tensor(rng.integers(0, game.num_states, 6))
@@ -580,13 +595,14 @@ def test_property_grouped_equals_one_belief_at_a_time(ga, depth, shape, n, seed)
 
 @settings(max_examples=25, deadline=None)
 @given(ga=small_games(), depth=st.integers(0, 1), beta=st.floats(0.1, 3.0),
-       seed=st.integers(0, 2**31 - 1))
-def test_property_evaluate_matches_naive(ga, depth, beta, seed):
+       robot_model=st.sampled_from(ROBOT_MODELS), seed=st.integers(0, 2**31 - 1))
+def test_property_evaluate_matches_naive(ga, depth, beta, robot_model, seed):
     game, arrays = ga
     ngame = NaiveGame.from_arrays(**arrays)
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), beta)
+    planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model)
+    naive = _naive_for(planner, ngame, beta)
     s, b = _inputs(game, (3,), seed)
-    plan = BeliefSpacePlanner(game, depth=depth).evaluate(s, b, beta)
+    plan = planner.evaluate(s, b, beta)
     for i in range(3):
         ref = _naive_tables(naive, depth, int(s[i]), tuple(b[i].tolist()))
         for field in ("q", "w", "util"):
@@ -597,3 +613,102 @@ def test_property_evaluate_matches_naive(ga, depth, beta, seed):
         # same action unless the naive utilities are a (near) tie
         assert a == naive_first_argmax(vals) or math.isclose(vals[a], max(vals),
                                                              rel_tol=0, abs_tol=1e-9)
+
+
+# ============================================== the human's model of the robot (§2.3)
+@pytest.mark.parametrize("depth", [1, 2])
+@pytest.mark.parametrize("name", ["deterministic", "stochastic-terminal"])
+def test_soft_robot_model_tends_to_argmax_as_lambda_grows(name, depth):
+    # softmax(λ · util) → the argmax indicator as λ → ∞ (no exact ties in these random
+    # games): Q under the soft model converges to Q under the hard one, and at a moderate
+    # λ they differ (the soft reading is not the hard one in disguise)
+    game, _ = _game_pair(name)
+    rng = np.random.default_rng(30 + depth)
+    b = torch.as_tensor(_random_beliefs(rng, 4, game.num_thetas))
+    s = torch.arange(4) % game.num_states
+    hard = BeliefSpacePlanner(game, depth=depth, robot_model="argmax").evaluate(s, b, 1.3)
+    gaps = []
+    for lam in (3.0, 30.0, 1e3, 1e7):
+        soft = BeliefSpacePlanner(game, depth=depth, robot_model="soft",
+                                  soft_rationality=lam).evaluate(s, b, 1.3)
+        gaps.append(float((soft.q - hard.q).abs().max()))
+    assert gaps[0] > 1e-3, gaps
+    assert gaps[-1] < 1e-9, gaps
+    assert gaps[0] > gaps[1] > gaps[2] >= gaps[3], gaps
+
+
+def test_soft_robot_model_at_huge_beta_stays_finite():
+    # β = 10⁶: π_H⁰ underflows to exact zeros, so Σ_θ b(θ) π_H⁰ can be 0 for actions that
+    # are optimal under no θ; the normalised utility must not turn into 0/0
+    game, _ = _game_pair("terminal")
+    b = torch.as_tensor(_random_beliefs(np.random.default_rng(2), 4, game.num_thetas))
+    for depth in (1, 2):
+        for beta in (1e6, torch.tensor(1e6, dtype=F64, requires_grad=True)):
+            plan = BeliefSpacePlanner(game, depth=depth).evaluate(
+                torch.arange(4) % game.num_states, b, beta)
+            for x in plan:
+                assert torch.isfinite(x).all()
+
+
+@pytest.mark.parametrize("depth", [1, 2])
+def test_soft_robot_model_gives_belief_gradients_everywhere_on_chefworld(depth):
+    # ChefWorld 4 × 3, λ_R = 20: ∂ log π_H / ∂ b_H (projected on the simplex's tangent
+    # space) is non-zero at every non-terminal state. Under the argmax reading Qᵈ depends
+    # on b only through an argmax, so the same derivative is exactly zero (the negative
+    # control: this test's measurement distinguishes the readings).
+    from pfhdp_torch.envs import make_chefworld
+
+    game = make_chefworld(num_recipes=4, num_ingredients=3).to(F64)
+    S = game.num_states if depth == 1 else 12
+    states = torch.arange(S)
+    b0 = torch.as_tensor(np.random.default_rng(4).dirichlet(np.ones(game.num_thetas), size=S))
+    weights = torch.as_tensor(np.random.default_rng(5).normal(
+        size=(S, game.num_actions_h, game.num_actions_r, game.num_thetas)))
+    norms = {}
+    for rm in ROBOT_MODELS:
+        planner = BeliefSpacePlanner(game, depth=depth, robot_model=rm, soft_rationality=20.0)
+        b = b0.clone().requires_grad_(True)
+        lp = planner.evaluate(states, b, 1.0).log_pi_h  # [S, AH, AR, Θ]
+        if lp.requires_grad:
+            (g,) = torch.autograd.grad((lp * weights).sum(), b, allow_unused=True)
+        else:  # no path from b to log π_H at all
+            g = None
+        g = torch.zeros_like(b) if g is None else g
+        g = g - g.mean(-1, keepdim=True)  # tangent to the simplex
+        norms[rm] = g.norm(dim=-1)  # [S]
+    live = ~game.terminal[:S]
+    assert bool(live.any())
+    assert bool((norms["soft"][live] > 1e-6).all()), norms["soft"].min()
+    assert float(norms["argmax"].max()) == 0.0
+
+
+def test_robot_model_is_validated_and_shared_caches():
+    game, _ = _game_pair("deterministic")
+    with pytest.raises(PlanningError, match="robot_model"):
+        BeliefSpacePlanner(game, robot_model="hard")
+    with pytest.raises(PlanningError, match="soft_rationality"):
+        BeliefSpacePlanner(game, soft_rationality=0.0)
+    p = BeliefSpacePlanner(game, depth=1, robot_model="soft", soft_rationality=5.0)
+    assert p.with_robot_model() is p and p.with_robot_model("soft", 5.0) is p
+    h = p.with_robot_model("argmax")
+    assert (h.robot_model, h.depth, h.qstar) == ("argmax", 1, p.qstar)
+    assert h._leaf_cache is p._leaf_cache
+    human = BoltzmannHuman(p, beta=1.0, robot_model="argmax")
+    assert human.planner.robot_model == "argmax" and p.robot_model == "soft"
+    robot = BayesianRobot(p, soft_rationality=7.0, robot_model="soft")
+    assert robot.planner.soft_rationality == 7.0
+    assert BayesianRobot(p).planner is p
+
+
+def test_model_file_robot_model_key():
+    from pfhdp_torch.config import parse_model
+    from pfhdp_torch.errors import ModelFileError
+
+    base = {"game": {"env": "chefworld-v0"}}
+    assert parse_model(base).human.robot_model == "soft"
+    cfg = parse_model({**base, "human": {"robot_model": "argmax"}, "robot": {
+        "soft_rationality": 4.0}})
+    assert cfg.planner_options == {"robot_model": "argmax", "soft_rationality": 4.0}
+    assert 'robot_model = "argmax"' in cfg.to_toml()
+    with pytest.raises(ModelFileError, match=r"\[human\] robot_model"):
+        parse_model({**base, "human": {"robot_model": "greedy"}})

@@ -46,8 +46,10 @@ def _game(arrays, dtype=F64) -> CIRLGame:
 
 
 def _robot(game, *, soft_rationality=LAMBDA_R, depth=DEPTH) -> BayesianRobot:
-    return BayesianRobot(BeliefSpacePlanner(game, depth=depth), beta_r=BETA_R,
-                         soft_rationality=soft_rationality)
+    # the argmax reading of the robot inside the planning, as the naive reference below
+    # (NaiveBeliefQ's default) and the tolerances measured here
+    return BayesianRobot(BeliefSpacePlanner(game, depth=depth, robot_model="argmax"),
+                         beta_r=BETA_R, soft_rationality=soft_rationality)
 
 
 def _history(arrays, seed=0, steps=STEPS):

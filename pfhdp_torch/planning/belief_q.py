@@ -8,15 +8,22 @@ library computes the depth-d recursion of docs/model.md §2.3 over a *batch* of
     π_Hᵏ(a_H | s, b, a_R, θ) ∝ exp(β Qᵏ(s, b, a_H, a_R, θ))                      (Eq. 1)
     Wᵏ(s, b, a_R, θ)         = Σ_{a_H} π_Hᵏ(a_H | s, b, a_R, θ) Qᵏ(s, b, a_H, a_R, θ)
     utilᵏ(s, b, a_R)         = Σ_θ b(θ) Wᵏ(s, b, a_R, θ)                  (Eq. 4 objective)
-    robotᵏ(s, b)             = argmax_{a_R} utilᵏ(s, b, a_R)                        (Eq. 4)
+    π_Rᵏ(a_R | s, b)         = softmax_{a_R}(λ_R · utilᵏ(s, b, a_R))  ("soft" robot model)
+                               or [a_R = argmax_{a_R'} utilᵏ(s, b, a_R')]  ("argmax", Eq. 4)
     updateᵏ(b, s, a_R, a_H)(θ) ∝ π_Hᵏ(a_H | s, b, a_R, θ) b(θ)                     (Eq. 6)
     Qᵏ⁺¹(s, b, a_H, a_R, θ)  = r(s, a_H, a_R; θ)
-                               + γ Σ_{s'} T(s' | s, a_H, a_R) Wᵏ(s', b', robotᵏ(s', b'), θ),
+                               + γ Σ_{s'} T(s' | s, a_H, a_R)
+                                   · Σ_{a'} π_Rᵏ(a' | s', b') Wᵏ(s', b', a', θ),
                                b' = updateᵏ(b, s, a_R, a_H)                   (Eqs. 3, 7)
 
 So at depth ≥ 1 the human's action moves b', which moves the robot's next action: the
-pedagogical effect. Terminal states have Q = 0. Ties in the robot's argmax break to
-the lowest action index (utilities within a few ulps of the maximum count as ties).
+pedagogical effect. ``robot_model`` is the human's model of the robot *inside her
+planning*: ``"soft"`` is the same soft robot (rationality λ_R) as in her tracker (Eq. 11),
+so Qᵈ is smooth in b and ∂ log π_H / ∂ b ≠ 0; ``"argmax"`` is the hard reading (λ_R → ∞),
+under which Qᵈ depends on b only through an argmax. The *acting* robot is argmax (Eq. 4)
+either way (:class:`~pfhdp_torch.robot.BayesianRobot`). Terminal states have Q = 0. Ties
+in the argmax break to the lowest action index (utilities within a few ulps of the
+maximum count as ties).
 
 Cost: the successor expansion multiplies the batch by A_H · A_R · K per level (K the
 number of successors), so depth d costs O((A_H A_R K)^d); the leaf tables
@@ -26,6 +33,7 @@ contraction per belief.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -34,7 +42,19 @@ from ..errors import PlanningError
 from ..game import CIRLGame
 from .value_iteration import value_iteration
 
-__all__ = ["BeliefQ", "BeliefSpacePlanner", "first_argmax", "bayes_update"]
+__all__ = [
+    "DEFAULT_ROBOT_MODEL",
+    "ROBOT_MODELS",
+    "BeliefQ",
+    "BeliefSpacePlanner",
+    "bayes_update",
+    "first_argmax",
+]
+
+#: the human's model of the robot inside her planning (docs/model.md §2.3)
+ROBOT_MODELS = ("soft", "argmax")
+#: the default reading (chosen by measurement, see the README's "Reproducing the paper")
+DEFAULT_ROBOT_MODEL = "soft"
 
 
 class _LeafTables(NamedTuple):
@@ -90,6 +110,33 @@ def _m_transposed(pi0: torch.Tensor, w_n: torch.Tensor, inner: bool) -> torch.Te
     return m.reshape(*m.shape[:-5], -1, m.shape[-1]).transpose(-1, -2)
 
 
+def _scaled_pi(log_pi: torch.Tensor) -> torch.Tensor:
+    """π_H⁰ / max_θ π_H⁰ per (a_H, a_R): ``log_pi [..., Θ]`` → ``[..., Θ]`` with max 1 over θ.
+
+    A positive factor per (a_H, a_R) cancels in the normalised utility of
+    :meth:`BeliefSpacePlanner._level_one`; scaling it out keeps Z away from underflow
+    exactly as :func:`bayes_update` does (it subtracts the same max over θ)."""
+    return (log_pi - log_pi.amax(-1, keepdim=True).detach()).exp()
+
+
+def _m_soft_transposed(pi_s: torch.Tensor, w_n: torch.Tensor) -> torch.Tensor:
+    """[M | π̃]ᵀ for the soft robot model: M[a_H, a_R, k, a_R', θ] = π̃(a_H|s,a_R,θ) W⁰(s'_k, a_R', θ)
+    followed by the AH·AR columns π̃(a_H|s,a_R,θ), so that one matmul with the beliefs
+    gives both Z·util and Z (Z = Σ_θ b(θ) π̃(a_H|s,a_R,θ)).
+
+    Args:
+        pi_s: :func:`_scaled_pi` of π_H⁰, ``[*G, AH, AR, Θ]``; w_n: W⁰ at the successors,
+            ``[*G, AH, AR, K, AR', Θ]``.
+    Returns:
+        ``[*G, Θ, AR'·AH·AR·K + AH·AR]``; the M columns in the order (a_R', a_H, a_R, k), so
+        that the softmax over a_R' reduces over an outer (vectorised) dim.
+    """
+    m = pi_s[..., None, :].unsqueeze(-5) * w_n.movedim(-2, -5)  # [*G, AR', AH, AR, K, Θ]
+    m = m.reshape(*m.shape[:-5], -1, m.shape[-1])
+    z = pi_s.reshape(*pi_s.shape[:-3], -1, pi_s.shape[-1])  # [*G, AH·AR, Θ]
+    return torch.cat([m, z], -2).transpose(-1, -2)
+
+
 def _first_argmax_outer(x: torch.Tensor) -> torch.Tensor:
     """:func:`first_argmax` over dim −2 of ``x [..., n, L]``, written as elementwise ops over
     the contiguous last dim (torch's argmax over an outer dim is not vectorised)."""
@@ -129,13 +176,26 @@ class BeliefSpacePlanner:
         game: the CIRL game.
         depth: recursion depth d ≥ 0 (d = 0: no pedagogy, Q = Q*).
         qstar: precomputed Q* ``[state, action_h, action_r, theta]`` (else solved here).
+        robot_model: the human's model of the robot's next actions inside the recursion:
+            ``"soft"`` (π_R = softmax(λ_R · util), the tracker's robot) or ``"argmax"``.
+        soft_rationality: λ_R of the soft robot model (ignored by ``"argmax"``).
     """
 
-    def __init__(self, game: CIRLGame, *, depth: int = 1, qstar: torch.Tensor | None = None):
+    def __init__(self, game: CIRLGame, *, depth: int = 1, qstar: torch.Tensor | None = None,
+                 robot_model: str = DEFAULT_ROBOT_MODEL, soft_rationality: float = 20.0):
         if not isinstance(depth, int) or isinstance(depth, bool) or depth < 0:
             raise PlanningError(f"depth must be an integer ≥ 0, got {depth!r}")
+        if robot_model not in ROBOT_MODELS:
+            raise PlanningError(f"robot_model must be one of {ROBOT_MODELS}, got {robot_model!r}")
+        lam = soft_rationality
+        if not (isinstance(lam, (int, float)) and not isinstance(lam, bool)
+                and math.isfinite(lam) and lam > 0):
+            raise PlanningError(
+                f"soft_rationality must be a finite number > 0, got {soft_rationality!r}")
         self.game = game
         self.depth = depth
+        self.robot_model = robot_model
+        self.soft_rationality = float(soft_rationality)
         self.qstar = value_iteration(game) if qstar is None else qstar.to(game.dtype)
         if self.qstar.shape != game.reward.shape:
             raise PlanningError(
@@ -143,9 +203,26 @@ class BeliefSpacePlanner:
                 f"[state, action_h, action_r, theta], got {tuple(self.qstar.shape)}"
             )
         self._leaf_cache: dict[float, _LeafTables] = {}
+        self._grad_entry = None  # (β tensor, its tables) within one evaluate_grouped call
         self._has_terminal = bool(game.terminal.any())
         # row of W⁰(s', ·) in the flattened [state · action_r, theta] table, per successor
         self._succ_rows = game.next_state * game.num_actions_r  # [S, AH, AR, K]
+
+    def with_robot_model(self, robot_model: str | None = None,
+                         soft_rationality: float | None = None) -> BeliefSpacePlanner:
+        """This planner with another model of the robot (``None``: keep this one's).
+
+        Returns ``self`` when nothing changes; otherwise a planner of the same game, depth
+        and Q* that shares this one's leaf-table cache (the leaves do not depend on the
+        robot model)."""
+        rm = self.robot_model if robot_model is None else robot_model
+        lam = self.soft_rationality if soft_rationality is None else soft_rationality
+        if rm == self.robot_model and float(lam) == self.soft_rationality:
+            return self
+        new = BeliefSpacePlanner(self.game, depth=self.depth, qstar=self.qstar,
+                                 robot_model=rm, soft_rationality=lam)
+        new._leaf_cache = self._leaf_cache
+        return new
 
     # ----------------------------------------------------------------- leaves
     _LEAF_CACHE_SIZE = 8
@@ -156,7 +233,20 @@ class BeliefSpacePlanner:
         entry = self._leaf_entry(beta)
         return entry.log_pi, entry.w
 
-    def _leaf_entry(self, beta: float):
+    def _leaf_entry(self, beta):
+        if isinstance(beta, torch.Tensor) and beta.requires_grad:
+            # a 0-d β in the graph: the tables of every state, built once per evaluation (a
+            # table over S states is cheaper than one per (state, belief) row); never
+            # reused across calls, whose β may have been changed in place
+            hit = self._grad_entry
+            if hit is None or hit[0] is not beta:
+                b = beta.to(self.qstar.dtype)
+                log_pi = torch.log_softmax(b * self.qstar, dim=1)
+                pi = log_pi.exp()
+                w = (pi * self.qstar).sum(1)
+                hit = (beta, _LeafTables(log_pi, w, pi, w.reshape(-1, w.shape[-1]), {}))
+                self._grad_entry = hit
+            return hit[1]
         key = float(beta)
         hit = self._leaf_cache.get(key)
         if hit is None:
@@ -187,11 +277,30 @@ class BeliefSpacePlanner:
                 cache[key] = _m_transposed(entry.pi, w_n, inner).contiguous()
         return cache[key]
 
+    def _soft_tables(self, entry):
+        """([M | π̃]ᵀ ``[state, Θ, L + AH·AR]``, W⁰ at the successors ``[state, AH, AR, K,
+        AR', Θ]``) for the soft depth-1 step, cached with the leaf tables of one β;
+        ``None`` when the game is too large to keep them."""
+        cache = entry.m_tables
+        if "soft" not in cache:
+            game = self.game
+            S, TH = game.num_states, game.num_thetas
+            AH, AR = game.num_actions_h, game.num_actions_r
+            size = S * TH * (game.next_state[0].numel() * AR + AH * AR)
+            if size > self._M_TABLE_MAX:
+                cache["soft"] = None
+            else:
+                w_n = entry.w_flat.view(S, -1, TH)[game.next_state]  # [S, AH, AR, K, AR', Θ]
+                m_t = _m_soft_transposed(_scaled_pi(entry.log_pi), w_n).contiguous()
+                cache["soft"] = (m_t, w_n.contiguous())
+        return cache["soft"]
+
     def _leaf(self, state, beta, need_q: bool = True):
         """(Q⁰, log π_H⁰, W⁰) at ``state [*G]`` with a broadcast particle dim:
         ``[*G, 1, AH, AR, Θ]`` and ``[*G, 1, AR, Θ]`` (Q⁰, π⁰ are None unless ``need_q``)."""
-        if _is_constant(beta):
-            log_pi, w = self.leaf_tables(beta)
+        if _is_scalar(beta):
+            entry = self._leaf_entry(beta)
+            log_pi, w = entry.log_pi, entry.w
             if not need_q:
                 return None, None, _take(w, state).unsqueeze(-3)
             return (_take(self.qstar, state).unsqueeze(-4), _take(log_pi, state).unsqueeze(-4),
@@ -213,6 +322,8 @@ class BeliefSpacePlanner:
         if k == 0:
             return self._leaf(state, beta, need_q)
         if k == 1:
+            if self.robot_model == "soft":
+                return self._level_one_soft(state, belief, beta)
             return self._level_one(state, belief, beta)
         game = self.game
         _, log_pi_prev, _ = self._level(k - 1, state, belief, beta)
@@ -223,14 +334,20 @@ class BeliefSpacePlanner:
         K = nxt.shape[-1]
         b_succ = b_next.movedim(-4, -2).unsqueeze(-3)  # [*G, AH, AR, 1, N, Θ]
         b_succ = b_succ.expand(*nxt.shape, *b_succ.shape[-2:])  # [*G, AH, AR, K, N, Θ]
-        beta_succ = beta if _is_constant(beta) else beta[..., None, None, None].expand(nxt.shape)
+        beta_succ = beta if _is_scalar(beta) else beta[..., None, None, None].expand(nxt.shape)
         _, _, w_succ = self._level(k - 1, nxt, b_succ, beta_succ, need_q=False)
         w_succ = w_succ.expand(*b_succ.shape[:-1], *w_succ.shape[-2:])  # [*G,AH,AR,K,N,AR',Θ]
-        # robot^{k-1}(s', b') = argmax_{a_R'} Σ_θ b'(θ) W^{k-1}(s', b', a_R', θ)   (Eq. 4)
+        # the robot's Eq. 4 utility at (s', b'): Σ_θ b'(θ) W^{k-1}(s', b', a_R', θ)
         util_succ = (w_succ @ b_succ.unsqueeze(-1)).squeeze(-1)  # [*G, AH, AR, K, N, AR']
-        a_star = first_argmax(util_succ)
-        idx = a_star[..., None, None].expand(*a_star.shape, 1, w_succ.shape[-1])
-        v = w_succ.gather(-2, idx).squeeze(-2)  # V^{k-1}(s', b', θ): [*G, AH, AR, K, N, Θ]
+        if self.robot_model == "soft":
+            # V^{k-1}(s', b', θ) = Σ_a' softmax(λ_R · util)(a') W^{k-1}(s', b', a', θ)
+            p_r = torch.softmax(self.soft_rationality * util_succ, -1)
+            v = (p_r.unsqueeze(-2) @ w_succ).squeeze(-2)  # [*G, AH, AR, K, N, Θ]
+        else:
+            # V^{k-1}(s', b', θ) = W^{k-1}(s', b', robot^{k-1}(s', b'), θ)       (Eq. 4)
+            a_star = first_argmax(util_succ)
+            idx = a_star[..., None, None].expand(*a_star.shape, 1, w_succ.shape[-1])
+            v = w_succ.gather(-2, idx).squeeze(-2)  # [*G, AH, AR, K, N, Θ]
         # Eq. 3/7: Q^k = r + γ Σ_{s'} T(s'|s,a_H,a_R) V^{k-1}(s', b', θ)
         if K == 1:
             future = v.squeeze(-3)  # deterministic game: p = 1
@@ -240,7 +357,7 @@ class BeliefSpacePlanner:
         q = q.movedim(-2, -4)  # [*G, N, AH, AR, Θ]
         if self._has_terminal:
             q = q.masked_fill(_take(game.terminal, state)[..., None, None, None, None], 0.0)
-        b_ = beta if _is_constant(beta) else beta[..., None, None, None, None]
+        b_ = beta if _is_scalar(beta) else beta[..., None, None, None, None]
         log_pi = torch.log_softmax(b_ * q, dim=-3)  # Eq. 1
         w = (log_pi.exp() * q).sum(-3)  # [*G, N, AR, Θ]
         return q, log_pi, w
@@ -258,7 +375,7 @@ class BeliefSpacePlanner:
         nxt = _take(game.next_state, state)  # [*G, AH, AR, K]
         AH, AR, K = nxt.shape[-3:]
         TH = belief.shape[-1]
-        const = _is_constant(beta)
+        const = _is_scalar(beta)  # one β: per-state tables (cached unless in the graph)
         A2 = game.num_actions_r
         L = AH * AR * K * A2
         # M[a_H, a_R, k, a_R', θ] = π_H⁰(a_H | s, a_R, θ) W⁰(s'_k, a_R', θ); the unnormalised
@@ -294,6 +411,65 @@ class BeliefSpacePlanner:
             w_e = w_n.unsqueeze(-6).expand(*a_star.shape, A2, TH)
             idx = a_star[..., None, None].expand(*a_star.shape, 1, TH)
             v = w_e.gather(-2, idx).squeeze(-2)
+        # Eq. 3/7: Q¹ = r + γ Σ_{s'} T(s'|s,a_H,a_R) V⁰(s', b', θ)
+        if K == 1:
+            future = v.squeeze(-2)
+        else:
+            future = (_take(game.next_prob, state).unsqueeze(-4)[..., None] * v).sum(-2)
+        q = torch.add(_take(game.reward, state).unsqueeze(-4), future, alpha=game.gamma)
+        if self._has_terminal:
+            q = q.masked_fill(_take(game.terminal, state)[..., None, None, None, None], 0.0)
+        b_ = beta if const else beta[..., None, None, None, None]
+        log_pi = torch.log_softmax(b_ * q, dim=-3)  # Eq. 1
+        w = (log_pi.exp() * q).sum(-3)  # [*G, N, AR, Θ]
+        return q, log_pi, w
+
+    def _level_one_soft(self, state, belief, beta):
+        """Depth 1 with the soft robot model and the linear-in-b structure: for
+        b' = update⁰(b, s, a_R, a_H),
+
+            util(s'_k, b', a_R') = Σ_θ b'(θ) W⁰(s'_k, a_R', θ)
+                                 = [b @ M](a_R', a_H, a_R, k) / Z(a_H, a_R),
+            Z(a_H, a_R) = Σ_θ b(θ) π̃(a_H | s, a_R, θ) > 0,
+
+        with π̃ = π_H⁰ up to a positive factor per (a_H, a_R) (:func:`_scaled_pi`). A softmax,
+        unlike an argmax, needs the normalised utility, so Z is divided back; one matmul of
+        ``belief [*G, N, Θ]`` with ``[M | π̃]ᵀ [*G, Θ, L + AH·AR]`` gives both. Then
+        V⁰(s'_k, b', θ) = Σ_{a'} softmax(λ_R · util)(a') W⁰(s'_k, a', θ), one batched
+        contraction over a' for all N beliefs. Same results as the generic recursion.
+        """
+        game = self.game
+        nxt = _take(game.next_state, state)  # [*G, AH, AR, K]
+        AH, AR, K = nxt.shape[-3:]
+        TH = belief.shape[-1]
+        A2 = game.num_actions_r
+        L = AH * AR * K * A2
+        const = _is_scalar(beta)  # one β: per-state tables (cached unless in the graph)
+        tables = None
+        if const:
+            entry = self._leaf_entry(beta)
+            tables = self._soft_tables(entry)
+            if tables is not None:
+                m_t, w_n = _take(tables[0], state), _take(tables[1], state)
+            else:
+                w_n = _take(entry.w_flat.view(game.num_states, -1, TH), nxt)
+                m_t = _m_soft_transposed(_scaled_pi(_take(entry.log_pi, state)), w_n)
+        else:
+            log_pi0 = self._leaf(state, beta)[1].squeeze(-4)  # [*G, AH, AR, Θ]
+            beta_succ = beta[..., None, None, None].expand(nxt.shape)
+            w_n = self._leaf(nxt, beta_succ, need_q=False)[2].squeeze(-3)  # [*G,AH,AR,K,AR',Θ]
+            m_t = _m_soft_transposed(_scaled_pi(log_pi0), w_n)
+        um = belief @ m_t  # [*G, N, L + AH·AR]
+        bshape = belief.shape[:-1]
+        z = um[..., L:].clamp_min(torch.finfo(um.dtype).tiny)  # Z [*G, N, AH·AR]
+        util = um[..., :L].view(*bshape, A2, AH, AR, K) / z.view(*bshape, 1, AH, AR, 1)
+        # π_R(a' | s'_k, b') over the outer a' dim (torch's softmax over a short last dim
+        # is an order of magnitude slower)
+        p_r = torch.softmax(self.soft_rationality * util, -4).view(*bshape, A2, AH * AR * K)
+        # V⁰(s'_k, b', θ) = Σ_{a'} π_R(a') W⁰(s'_k, a', θ), with j = (a_H, a_R, k)
+        w_j = w_n.reshape(*w_n.shape[:-5], AH * AR * K, A2, TH)  # [*G, J, AR', Θ]
+        v = torch.einsum("...naj,...jat->...njt", p_r, w_j)
+        v = v.view(*bshape, AH, AR, K, TH)  # [*G, N, AH, AR, K, Θ]
         # Eq. 3/7: Q¹ = r + γ Σ_{s'} T(s'|s,a_H,a_R) V⁰(s', b', θ)
         if K == 1:
             future = v.squeeze(-2)
@@ -364,9 +540,14 @@ class BeliefSpacePlanner:
                 f"belief must have shape [*group, N, theta] with group = {tuple(state.shape)} "
                 f"and theta = {self.game.num_thetas}, got {tuple(belief.shape)}"
             )
-        if not _is_constant(beta):
-            beta = torch.as_tensor(beta, dtype=belief.dtype).expand(state.shape)
-        q, log_pi, w = self._level(d, state, belief, beta)
+        if isinstance(beta, torch.Tensor):
+            beta = beta.to(belief.dtype)
+            if beta.dim() > 0:
+                beta = beta.expand(state.shape)
+        try:
+            q, log_pi, w = self._level(d, state, belief, beta)
+        finally:
+            self._grad_entry = None
         n = belief.shape[-2]
         q = q.expand(*state.shape, n, *q.shape[-3:])
         log_pi = log_pi.expand_as(q)
@@ -381,7 +562,6 @@ def _take(table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return table.index_select(0, idx.reshape(-1)).view(idx.shape + table.shape[1:])
 
 
-def _is_constant(beta) -> bool:
-    if isinstance(beta, (int, float)):
-        return True
-    return isinstance(beta, torch.Tensor) and beta.dim() == 0 and not beta.requires_grad
+def _is_scalar(beta) -> bool:
+    """One β for the whole batch: a number or a 0-d tensor (in the graph or not)."""
+    return isinstance(beta, (int, float)) or (isinstance(beta, torch.Tensor) and beta.dim() == 0)

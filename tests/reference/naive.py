@@ -192,19 +192,31 @@ class NaiveBeliefQ:
         Qᵏ⁺¹(s, b, a_H, a_R, θ) = r + γ Σ_{s'} T(s'|s, a_H, a_R) Vᵏ(s', b', θ),
             b' = updateᵏ(b, s, a_R, a_H),
             Vᵏ(s', b', θ) = Σ_{a_H'} π_Hᵏ(a_H'|s', b', a*, θ) Qᵏ(s', b', a_H', a*, θ),
-            a* = robotᵏ(s', b');
-        Q = 0 at terminal states.
+            a* = robotᵏ(s', b')                       (robot_model = "argmax"), or
+            Vᵏ(s', b', θ) = Σ_{a'} softmax_{a'}(λ_R · utilᵏ(s', b', a')) Wᵏ(s', b', a', θ)
+                                                          (robot_model = "soft"),
+            utilᵏ(s', b', a') = Σ_θ b'(θ) Wᵏ(s', b', a', θ) with the normalised b';
+        Q = 0 at terminal states. The robot's own decision :meth:`robot` is the argmax in
+        both readings (Eq. 4); only the human's model of the robot's *next* actions inside
+        the recursion differs.
 
     Args:
         game: a :class:`NaiveGame`.
         qstar: Q*[s][a_h][a_r][θ] (nested lists or an array).
         beta: β of Eq. 1.
+        robot_model: ``"argmax"`` or ``"soft"``.
+        soft_rationality: λ_R of the soft robot model.
     """
 
-    def __init__(self, game: NaiveGame, qstar, beta: float):
+    def __init__(self, game: NaiveGame, qstar, beta: float, *, robot_model: str = "argmax",
+                 soft_rationality: float = 20.0):
+        if robot_model not in ("argmax", "soft"):
+            raise ValueError(robot_model)
         self.game = game
         self.qstar = np.asarray(qstar, dtype=float).tolist()
         self.beta = float(beta)
+        self.reading = robot_model  # the model of the robot's next actions
+        self.soft_rationality = float(soft_rationality)
         self._memo: dict = {}
 
     # the full table of level k at (s, b), memoised on (k, s, b)
@@ -264,9 +276,17 @@ class NaiveBeliefQ:
         z = sum(un)
         return tuple(x / z for x in un)
 
+    def soft_robot(self, k: int, s: int, b) -> list[float]:
+        """π_R(a_R | s, b) = softmax(λ_R · utilᵏ(s, b, ·)), the soft robot of the tracker."""
+        return _softmax([self.soft_rationality * u for u in self.util(k, s, b)])
+
     def V(self, k: int, s: int, b, th: int) -> float:
-        """Vᵏ(s, b, θ) = Wᵏ(s, b, robotᵏ(s, b), θ)."""
-        return self.W(k, s, b, self.robot(k, s, b), th)
+        """Vᵏ(s, b, θ): Wᵏ at the robot's next action, Wᵏ(s, b, robotᵏ(s, b), θ) under
+        ``"argmax"``, its expectation under the soft robot under ``"soft"``."""
+        if self.reading == "argmax":
+            return self.W(k, s, b, self.robot(k, s, b), th)
+        p = self.soft_robot(k, s, b)
+        return sum(p[ar] * self.W(k, s, b, ar, th) for ar in range(self.game.AR))
 
     def robot_model(self, k: int) -> Callable:
         """The robot of depth k as ``fn(s, b) -> (util [a_R], update(a_R, a_H) -> b')``,
