@@ -33,6 +33,7 @@ from .inference import (
     TraceSet,
     fit_beta,
     read_traces,
+    trace_log_likelihood,
     write_traces,
 )
 from .interaction import InteractionResult, final_policy, run_interaction
@@ -83,5 +84,6 @@ __all__ = [
     "TraceSet",
     "fit_beta",
     "read_traces",
+    "trace_log_likelihood",
     "write_traces",
 ]

@@ -7,7 +7,9 @@
   :func:`exact_atom_tracker` for a finite prior;
 - :mod:`.model` — :class:`BetaModel`, the Pyro model over β (LogNormal prior) and θ̂
   (enumerated exactly) with traces in a ``pyro.plate``;
-- :mod:`.fit` — :func:`fit_beta` (MAP, SVI, exact grid) and :class:`FitResult`.
+- :mod:`.likelihood` — :func:`trace_log_likelihood`, log p(recorded human actions | β),
+  differentiable in β (through the tracker too with ``share_beta``);
+- :mod:`.fit` — :func:`fit_beta` (MAP, SVI, exact grid, NUTS) and :class:`FitResult`.
 """
 
 from .diff_smc import (
@@ -18,6 +20,7 @@ from .diff_smc import (
     exact_atom_tracker,
 )
 from .fit import METHODS, FitResult, build_beta_model, fit_beta
+from .likelihood import group_log_likelihood, trace_log_likelihood
 from .model import BetaModel, TrackerSettings, human_log_lik
 from .traces import Trace, TraceSet, read_traces, traces_from_result, write_traces
 
@@ -35,8 +38,10 @@ __all__ = [
     "build_beta_model",
     "exact_atom_tracker",
     "fit_beta",
+    "group_log_likelihood",
     "human_log_lik",
     "read_traces",
+    "trace_log_likelihood",
     "traces_from_result",
     "write_traces",
 ]

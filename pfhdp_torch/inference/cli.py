@@ -1,12 +1,16 @@
 """``pfhdp fit-beta``: fit the human's rationality β (and θ̂) to a trace file.
 
-    pfhdp fit-beta TRACES --model MODEL [--method map|svi|grid] [--theta-known]
+    pfhdp fit-beta TRACES --model MODEL [--method map|svi|grid|nuts] [--theta-known]
                    [--per-person] [--share-beta] --out DIR
 
 Writes ``DIR/fit.json`` (``beta``, ``beta_mean``, ``beta_lo``/``beta_hi`` — the 90%
 interval —, ``theta_posterior`` per trace, diagnostics), ``DIR/posterior.png`` and
 ``DIR/fitted-model.toml`` (the model file with the fitted β, runnable by
 ``pfhdp simulate``) atomically; ``--save-model NAME`` also writes ``models/NAME.toml``.
+``--method nuts`` runs Pyro's NUTS (``--num-chains`` chains of ``--num-warmup`` +
+``--num-samples`` steps); ``fit.json`` then has R̂ and the bulk/tail ESS in its
+diagnostics. When every recorded action is optimal the fit warns on stderr and says so
+in ``fit.json`` (``all_optimal``, ``notes``).
 """
 
 from __future__ import annotations
@@ -29,8 +33,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
     p = subparsers.add_parser(
         "fit-beta", help="fit the human's rationality β (and θ̂) to recorded traces",
-        description="Fit β (and θ̂) to a trace file (docs/traces.md) by MAP, SVI or an exact "
-                    "grid posterior over log β.")
+        description="Fit β (and θ̂) to a trace file (docs/traces.md) by MAP, SVI, an exact "
+                    "grid posterior over log β, or NUTS.")
     p.add_argument("traces", help="trace file (.jsonl or .csv, schema in docs/traces.md)")
     p.add_argument("--model", required=True,
                    help="model file (.toml) or name in models/: the game and the human model")
@@ -52,6 +56,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--num-particles", type=_positive_int, default=None,
                    help="particles of the fit's tracker (default: the traces' N_b)")
     p.add_argument("--grid-size", type=_positive_int, default=None)
+    p.add_argument("--num-warmup", type=_positive_int, default=500,
+                   help="NUTS warm-up steps per chain (default 500)")
+    p.add_argument("--num-samples", type=_positive_int, default=500,
+                   help="NUTS draws kept per chain (default 500)")
+    p.add_argument("--num-chains", type=_positive_int, default=4,
+                   help="NUTS chains, run one after the other (default 4)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--save-model", metavar="NAME", default=None,
                    help="also write the fitted model to models/NAME.toml")
@@ -97,10 +107,11 @@ def run(args) -> int:
                               per_person=args.per_person, share_beta=args.share_beta,
                               prior_loc=args.prior_loc, prior_scale=args.prior_scale,
                               num_steps=args.steps, lr=lr, num_particles=args.num_particles,
-                              grid_size=args.grid_size, seed=args.seed, progress=progress)
-    for w in caught:
-        if not issubclass(w.category, RationalityUnidentifiedWarning):
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+                              grid_size=args.grid_size, seed=args.seed, progress=progress,
+                              num_warmup=args.num_warmup, num_samples=args.num_samples,
+                              num_chains=args.num_chains)
+    for w in caught:  # after the progress bar is gone: every warning reaches stderr
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     summary = result.summary()
     summary.update({"traces": str(args.traces), "model_file": str(cfg.path or cfg.name)})
     fitted = result.to_model_config(cfg, name=args.save_model or f"{cfg.name}-fit")

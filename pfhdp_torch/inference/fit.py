@@ -1,13 +1,15 @@
 """Fitting the human's rationality β (and θ̂) to recorded traces (docs/model.md §7).
 
-Three methods on the Pyro model of :mod:`.model`:
+Four methods on the Pyro model of :mod:`.model` and the likelihood of :mod:`.likelihood`:
 
 * ``"map"``: the posterior mode with an :class:`~pyro.infer.autoguide.AutoDelta` guide and
   ``TraceEnum_ELBO`` (θ̂ summed out exactly); the 90% interval is the Laplace
   approximation in the unconstrained coordinates (log β), at the mode refined by Newton
   steps in those coordinates;
 * ``"svi"``: an :class:`~pyro.infer.autoguide.AutoNormal` posterior (a Normal on log β);
-* ``"grid"``: the exact 1-D posterior of log β on a grid (one β for all traces).
+* ``"grid"``: the exact 1-D posterior of log β on a grid (one β for all traces);
+* ``"nuts"``: Pyro's NUTS on the unconstrained latents (log β), θ̂ summed out exactly
+  inside the potential; several chains, with R̂ and ESS (ArviZ) in the diagnostics.
 
 :func:`fit_beta` returns a :class:`FitResult`: β point estimate, 90% interval, θ̂ posterior
 per trace, diagnostics (ELBO trace, the tracker's ESS, the importance-sampling ESS of the
@@ -40,13 +42,14 @@ from ..config import ModelConfig
 from ..errors import FitError, RationalityUnidentifiedWarning
 from ..planning import BeliefSpacePlanner, value_iteration
 from ..robot import BayesianRobot
+from .likelihood import group_log_likelihood
 from .model import BetaModel, TrackerSettings
 from .traces import TraceSet
 
 __all__ = ["METHODS", "FitResult", "build_beta_model", "fit_beta"]
 
 #: the fitting methods
-METHODS = ("map", "svi", "grid")
+METHODS = ("map", "svi", "grid", "nuts")
 _Z90 = 1.6448536269514722  # Φ⁻¹(0.95)
 
 
@@ -55,7 +58,7 @@ class FitResult:
     """What :func:`fit_beta` found.
 
     Attributes:
-        method: ``"map"``, ``"svi"`` or ``"grid"``.
+        method: ``"map"``, ``"svi"``, ``"grid"`` or ``"nuts"``.
         beta: point estimate of β (MAP: the mode; SVI/grid: the posterior median); with a
             per-person β, the population median exp(m).
         beta_mean, beta_lo, beta_hi: posterior mean and 90% interval (5%, 95%) of β.
@@ -119,9 +122,12 @@ class FitResult:
             out["model"] = self.config.name
         return out
 
-    def to_inference_data(self, *, chains: int = 4):
+    def to_inference_data(self, *, chains: int | None = None):
         """The draws as an ArviZ ``InferenceData`` (groups ``posterior``, ``observed_data``,
         ``constant_data``; θ̂ draws are taken from each trace's posterior).
+
+        ``chains``: NUTS fits keep their real chains (default: the fit's number); other
+        methods' independent draws are split into ``chains`` pseudo-chains (default 4).
 
         Needs ``arviz`` (a dependency of the package).
         """
@@ -129,6 +135,8 @@ class FitResult:
             warnings.simplefilter("ignore", FutureWarning)
             import arviz as az
         data = self._data
+        if chains is None:
+            chains = int(self.diagnostics.get("num_chains", 4))
         n_draw = next(iter(self.draws.values())).shape[0] // chains
         if n_draw < 1:
             raise ValueError(f"need at least {chains} draws for {chains} chains")
@@ -255,8 +263,10 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
     lam = _uniform(traces, "robot", "soft_rationality", cfg.robot.soft_rationality)
     hm = _uniform(traces, "robot", "human_model", cfg.robot.human_model)
     qstar = value_iteration(game) if qstar is None else qstar
-    plan_h = BeliefSpacePlanner(game, depth=depth_h, qstar=qstar)
-    plan_r = plan_h if depth_r == depth_h else BeliefSpacePlanner(game, depth=depth_r, qstar=qstar)
+    opts = {"robot_model": cfg.human.robot_model, "soft_rationality": lam}
+    plan_h = BeliefSpacePlanner(game, depth=depth_h, qstar=qstar, **opts)
+    plan_r = plan_h if depth_r == depth_h else BeliefSpacePlanner(game, depth=depth_r,
+                                                                  qstar=qstar, **opts)
     default_br = cfg.robot_beta
     beta_r = torch.tensor([t.robot.get("beta_r", default_br) for t in traces], dtype=game.dtype)
     robot = BayesianRobot(plan_r, beta_r=float(beta_r[0]), soft_rationality=lam, human_model=hm)
@@ -291,9 +301,11 @@ def _unpack(model: BetaModel, v: torch.Tensor) -> dict:
             "log_beta_z": v[..., 2:]}
 
 
-def _log_joint(model: BetaModel, v: torch.Tensor) -> torch.Tensor:
-    """log p(v, data) in unconstrained coordinates v (θ̂ summed out; Jacobians included).
-    The same density as the Pyro model (checked against ``TraceEnum_ELBO`` in the tests)."""
+def _log_joint(model: BetaModel, v: torch.Tensor, *, seed: int | None = None) -> torch.Tensor:
+    """log p(v, data) in unconstrained coordinates v (θ̂ summed out; Jacobians included):
+    the prior plus :func:`~.likelihood.group_log_likelihood`. The same density as the
+    Pyro model (checked against ``TraceEnum_ELBO`` in the tests). ``seed``: the tracker's
+    random numbers with ``share_beta`` (``None``: fresh ones per call)."""
     dtype = model.game.dtype
     loc = torch.tensor(model.prior_loc, dtype=dtype)
     scale = torch.tensor(model.prior_scale, dtype=dtype)
@@ -306,7 +318,7 @@ def _log_joint(model: BetaModel, v: torch.Tensor) -> torch.Tensor:
     else:
         lp = dist.Normal(loc, scale).log_prob(v[0])  # LogNormal(β) · β = Normal(log β)
     beta = model.beta_per_trace(lat)
-    return lp + model.log_marginal(model.log_lik_table(beta)).sum()
+    return lp + group_log_likelihood(model, beta, seed=seed).sum()
 
 
 def _optimise(model: BetaModel, guide, *, num_steps: int, lr: float, progress) -> list[float]:
@@ -448,22 +460,40 @@ def _grid_quantile(u: torch.Tensor, dens: torch.Tensor, q: float) -> float:
     return float(u[i - 1] + w * (u[i] - u[i - 1]))
 
 
-def _all_optimal(model: BetaModel, beta_trace) -> bool:
-    """Every action is optimal (within round-off) under some θ per trace (the known θ̂
-    where given), at the estimate: then the likelihood increases without bound in β."""
+def _all_optimal(model: BetaModel, beta_trace) -> tuple[bool, float]:
+    """Is every recorded action optimal under the fitted model? Then the likelihood
+    increases without bound in β (the maximum-likelihood β is infinite).
+
+    Optimal means Qᵈ(s, b_H, a_H, a_R, θ) within round-off (10³ ulps of max_a Qᵈ) of the
+    best action's, in Q rather than in log π_H (a gap in log π_H scales with the fitted
+    β, which the prior holds finite). Checked per trace under the known θ̂, or under some
+    θ of positive prior probability, at the point estimate.
+
+    Returns:
+        ``(flag, fraction of the recorded steps whose action is optimal)`` (for the θ
+        that makes the most of them optimal, per trace).
+    """
     with torch.no_grad():
-        lp = model.log_pi(beta_trace)  # [trace, time, Θ, AH]
-        idx = model.actions_h[..., None, None].expand(*lp.shape[:-1], 1)
-        chosen = lp.gather(-1, idx).squeeze(-1)
-        best = lp.amax(-1)
-        tol = 1e3 * torch.finfo(lp.dtype).eps * best.abs().clamp_min(1.0)
-        opt = (chosen >= best - tol) | ~model.mask[..., None]  # [trace, time, Θ]
-        per_theta = opt.all(1)  # [trace, Θ]
+        beta = beta_trace
+        b_h = model.beliefs(beta, seed=model.settings.seed)
+        if isinstance(beta, torch.Tensor) and beta.dim() == 1:
+            beta = beta[:, None].expand(model.num_traces, model.num_steps)
+        q = model.planner.evaluate(model.states, b_h, beta).q  # [trace, time, AH, AR, Θ]
+        idx = model.actions_r[..., None, None, None].expand(*q.shape[:-2], 1, q.shape[-1])
+        q = q.gather(-2, idx).squeeze(-2)  # [trace, time, AH, Θ]
+        chosen = q.gather(-2, model.actions_h[..., None, None].expand(
+            *q.shape[:-2], 1, q.shape[-1])).squeeze(-2)  # [trace, time, Θ]
+        best = q.amax(-2)
+        tol = 1e3 * torch.finfo(q.dtype).eps * best.abs().clamp_min(1.0)
+        opt = (chosen >= best - tol) & model.mask[..., None]  # [trace, time, Θ]
+        n_opt = opt.sum(1)  # [trace, Θ]
+        steps = model.mask.sum(1)  # [trace]
         if model.theta_known:
-            ok = per_theta.gather(-1, model.theta[:, None]).squeeze(-1)
+            n = n_opt.gather(-1, model.theta[:, None]).squeeze(-1)
         else:
-            ok = (per_theta & (model.game.prior > 0)).any(-1)
-        return bool(ok.all())
+            n = n_opt.masked_fill(~(model.game.prior > 0), -1).amax(-1)
+        frac = float(n.sum()) / max(int(steps.sum()), 1)
+        return bool((n == steps).all()), frac
 
 
 def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
@@ -473,13 +503,15 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
              tracker: TrackerSettings | None = None, grid_size: int | None = None,
              grid_width: float = 5.0, num_draws: int = 1000, seed: int = 0,
              progress: Callable[[int, int, float | None], None] | None = None,
-             model: BetaModel | None = None) -> FitResult:
+             model: BetaModel | None = None, num_warmup: int = 500, num_samples: int = 500,
+             num_chains: int = 4) -> FitResult:
     """Fit β (and θ̂) to traces (docs/model.md §7).
 
     Args:
         traces: validated traces (:func:`~.traces.read_traces`).
         cfg: the model file (game, the human's depth, default robot/tracker settings).
-        method: ``"map"`` (AutoDelta), ``"svi"`` (AutoNormal) or ``"grid"`` (exact 1-D).
+        method: ``"map"`` (AutoDelta), ``"svi"`` (AutoNormal), ``"grid"`` (exact 1-D) or
+            ``"nuts"`` (Pyro's NUTS on the unconstrained latents, θ̂ summed out).
         theta_known: use the traces' recorded θ̂ instead of inferring it.
         per_person: one β per person, hierarchical prior (MAP/SVI only).
         share_beta: the robot's model of the human has the human's β (β_R = β).
@@ -494,6 +526,8 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         seed: seeds the tracker and the draws.
         progress: ``progress(step, total, loss)`` after every optimisation step / grid point.
         model: reuse an already built :class:`~.model.BetaModel` (its tracker run).
+        num_warmup, num_samples, num_chains: NUTS warm-up steps, draws kept per chain and
+            chains (run one after the other).
     Returns:
         :class:`FitResult`.
     """
@@ -509,8 +543,10 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
                                      share_beta=share_beta, prior_loc=prior_loc,
                                      prior_scale=prior_scale, num_particles=num_particles,
                                      tracker=tracker, seed=seed)
+        nuts = {"num_warmup": num_warmup, "num_samples": num_samples, "num_chains": num_chains}
         result = _fit(model, method, num_steps=num_steps, lr=lr, grid_size=grid_size,
-                      grid_width=grid_width, num_draws=num_draws, seed=seed, progress=progress)
+                      grid_width=grid_width, num_draws=num_draws, seed=seed, progress=progress,
+                      nuts=nuts)
     result.config = cfg
     result.trace_ids = traces.ids
     result._data = (model.states, model.actions_r, model.actions_h, model.mask)
@@ -532,132 +568,268 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
     return result
 
 
+@dataclass
+class _Posterior:
+    """What one method found, before the summary common to all methods.
+
+    ``draws_u`` are draws of the unconstrained latents ``[draw, dim]`` (chain-major for
+    NUTS); ``point_trace`` is β per trace (or the shared β) at the point estimate."""
+
+    point: float
+    mean: float
+    lo: float
+    hi: float
+    draws_u: torch.Tensor
+    theta_post: torch.Tensor
+    point_trace: object
+    v_point: torch.Tensor | None = None
+    diag: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+    elbo: list = field(default_factory=list)
+    grid: tuple | None = None
+
+
 def _fit(model: BetaModel, method: str, *, num_steps, lr, grid_size, grid_width, num_draws,
-         seed, progress) -> FitResult:
+         seed, progress, nuts=None) -> FitResult:
+    """One fit: the method's posterior (:func:`_fit_grid`, :func:`_fit_optimised`,
+    :func:`_fit_nuts`), then the summary common to all (:func:`_result`)."""
     g = torch.Generator().manual_seed(seed)
-    dtype = model.game.dtype
-    notes: list[str] = []
-    diag: dict = {}
-    elbo: list[float] = []
-    grid = None
-    person_beta = None
-    dim = 1 if not model.per_person else 2 + len(model.person_names)
     if method == "grid":
-        size = grid_size or (41 if model.share_beta else 201)
-        u, dens, logp, tables = _grid_posterior(model, size, grid_width, progress)
-        du = float(u[1] - u[0])
-        mass = dens * du
-        edge = float(mass[:max(1, size // 40)].sum() + mass[-max(1, size // 40):].sum())
-        if edge > 1e-3:
-            notes.append(f"{edge:.2%} of the posterior mass lies at the ends of the log-β grid; "
-                         "widen it (grid_width) for an accurate interval")
-        med = math.exp(_grid_quantile(u, dens, 0.5))
-        lo, hi = math.exp(_grid_quantile(u, dens, 0.05)), math.exp(_grid_quantile(u, dens, 0.95))
-        mean = float((mass * u.exp()).sum())
-        idx = torch.multinomial(mass, num_draws, replacement=True, generator=g)
-        jitter = (torch.rand(num_draws, generator=g, dtype=torch.float64) - 0.5) * du
-        draws_u = (u[idx] + jitter)[:, None]
-        theta_post = (mass[:, None, None] * model.theta_posterior(tables.double())).sum(0)
-        point = med
-        grid = (u, dens)
-        diag.update({"grid_size": size, "grid_log_beta": [float(u[0]), float(u[-1])],
-                     "grid_edge_mass": edge})
-        beta_point_trace = point
+        post = _fit_grid(model, g, size=grid_size or (41 if model.share_beta else 201),
+                         width=grid_width, num_draws=num_draws, progress=progress)
+    elif method == "nuts":
+        post = _fit_nuts(model, g, seed=seed, progress=progress, **(nuts or {}))
     else:
-        pyro.set_rng_seed(seed)
-        with pyro.get_param_store().scope():
-            if method == "map":
-                guide = AutoDelta(pyro.poutine.block(model, hide=["theta"]),
-                                  init_loc_fn=init_to_median)
-            else:
-                guide = AutoNormal(pyro.poutine.block(model, hide=["theta"]),
-                                   init_loc_fn=init_to_median, init_scale=0.1)
-            steps = num_steps or (100 if method == "map" else 400)
-            elbo = _optimise(model, guide, num_steps=steps, lr=lr, progress=progress)
-            names = _latent_names(model)
-            if method == "map":
-                med = guide.median()
-                v0 = torch.cat([_to_unconstrained(n, med[n]).reshape(-1) for n in names])
-            else:
-                locs, scales = [], []
-                for n in names:
-                    lc, sc = guide._get_loc_and_scale(n)
-                    locs.append(lc.detach().reshape(-1))
-                    scales.append(sc.detach().reshape(-1))
-                v0, sd0 = torch.cat(locs).to(dtype), torch.cat(scales).to(dtype)
-        diag["elbo_final"] = elbo[-1] if elbo else None
+        post = _fit_optimised(model, method, g, num_steps=num_steps, lr=lr,
+                              num_draws=num_draws, seed=seed, progress=progress)
+    return _result(model, method, post)
+
+
+def _fit_grid(model: BetaModel, g: torch.Generator, *, size: int, width: float,
+              num_draws: int, progress) -> _Posterior:
+    """The exact 1-D posterior of log β on a grid (:func:`_grid_posterior`): median,
+    mean, 5–95 % quantiles, draws from the grid and the θ̂ posterior integrated over it."""
+    u, dens, logp, tables = _grid_posterior(model, size, width, progress)
+    du = float(u[1] - u[0])
+    mass = dens * du
+    edge = float(mass[:max(1, size // 40)].sum() + mass[-max(1, size // 40):].sum())
+    notes = []
+    if edge > 1e-3:
+        notes.append(f"{edge:.2%} of the posterior mass lies at the ends of the log-β grid; "
+                     "widen it (grid_width) for an accurate interval")
+    med = math.exp(_grid_quantile(u, dens, 0.5))
+    lo, hi = math.exp(_grid_quantile(u, dens, 0.05)), math.exp(_grid_quantile(u, dens, 0.95))
+    idx = torch.multinomial(mass, num_draws, replacement=True, generator=g)
+    jitter = (torch.rand(num_draws, generator=g, dtype=torch.float64) - 0.5) * du
+    theta_post = (mass[:, None, None] * model.theta_posterior(tables.double())).sum(0)
+    diag = {"grid_size": size, "grid_log_beta": [float(u[0]), float(u[-1])],
+            "grid_edge_mass": edge}
+    return _Posterior(point=med, mean=float((mass * u.exp()).sum()), lo=lo, hi=hi,
+                      draws_u=(u[idx] + jitter)[:, None], theta_post=theta_post,
+                      point_trace=med, diag=diag, notes=notes, grid=(u, dens))
+
+
+def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_steps, lr,
+                   num_draws, seed, progress) -> _Posterior:
+    """MAP (AutoDelta, then the Laplace approximation on the unconstrained latents) or
+    SVI (AutoNormal) on the enumerated Pyro model."""
+    steps = num_steps or (100 if method == "map" else 400)
+    v0, sd0, elbo = _run_autoguide(model, method, steps=steps, lr=lr, seed=seed,
+                                   progress=progress)
+    diag: dict = {"elbo_final": elbo[-1] if elbo else None}
+    notes: list[str] = []
+    if method == "map":
+        v_hat, v, cov = _laplace(model, v0, notes)
+        draws_u = _mvn_draws(torch.distributions.MultivariateNormal(v.double(), cov.double()),
+                             num_draws, g)
+        diag["laplace_sd"] = cov.diagonal().sqrt().tolist()
+        point_trace = model.beta_per_trace(_unpack(model, v_hat))
+        point = math.exp(float(v_hat[0]))
+        _, mean, lo, hi = _interval_normal(float(v[0]), math.sqrt(float(cov[0, 0])))
+    else:
+        v_hat = v0
+        draws_u = v0.double() + sd0.double() * torch.randn(num_draws, v0.shape[0], generator=g,
+                                                          dtype=torch.float64)
+        point, mean, lo, hi = _interval_normal(float(v0[0]), float(sd0[0]))
+        point_trace = model.beta_per_trace(_unpack(model, v0))
+        diag["guide_sd"] = sd0.tolist()
+    theta_post, is_ess = _draw_diagnostics(model, draws_u, g, method, point_trace)
+    if is_ess is not None:
+        diag["is_ess"], diag["is_draws"] = is_ess
+    return _Posterior(point=point, mean=mean, lo=lo, hi=hi, draws_u=draws_u,
+                      theta_post=theta_post, point_trace=point_trace, v_point=v_hat,
+                      diag=diag, notes=notes, elbo=elbo)
+
+
+def _run_autoguide(model: BetaModel, method: str, *, steps: int, lr: float, seed: int,
+                   progress):
+    """Adam on the ELBO of an AutoDelta (``map``) or AutoNormal (``svi``) guide (θ̂ summed
+    out by ``TraceEnum_ELBO``). Returns (unconstrained location ``[dim]``, scale ``[dim]``
+    or ``None``, the loss per step)."""
+    dtype = model.game.dtype
+    pyro.set_rng_seed(seed)
+    with pyro.get_param_store().scope():
+        blocked = pyro.poutine.block(model, hide=["theta"])
         if method == "map":
-            if model.share_beta:
-                # the objective is stochastic (the tracker re-runs): keep Adam's mode and take
-                # the Laplace Hessian with the tracker's randomness held fixed
-                v, H, ok = v0, _fixed_hessian(model, v0), True
-            else:
-                # polish Adam's AutoDelta mode with Newton steps on the same objective, then
-                # find the mode of the log-β density for the Laplace approximation
-                v_d, _, ok_d = _newton(model, v0, delta=True)
-                if ok_d:
-                    v0 = v_d
-                else:
-                    notes.append("Newton polishing of the MAP failed; the estimate is Adam's")
-                v, H, ok = _newton(model, v0, delta=False)
-                if not ok:  # fall back to the curvature at the AutoDelta mode
-                    v, H = v0, _hessian(lambda x: _log_joint(model, x), v0)
-                    ok = True
-            beta_hat = _unpack(model, v0)
-            point_trace = model.beta_per_trace(beta_hat)
-            cov = None
-            if ok:
-                try:
-                    cov = torch.linalg.inv(-H)
-                    torch.linalg.cholesky(cov)
-                except RuntimeError:
-                    cov = None
-            if cov is None:
-                notes.append("the log posterior is not concave at the mode; the interval falls "
-                             "back to the prior's spread")
-                v = v0
-                cov = torch.eye(dim, dtype=dtype) * model.prior_scale ** 2
-            mvn = torch.distributions.MultivariateNormal(v.double(), cov.double())
-            draws_u = _mvn_draws(mvn, num_draws, g)
-            diag["laplace_sd"] = cov.diagonal().sqrt().tolist()
-            if not model.per_person:
-                _, mean, lo, hi = _interval_normal(float(v[0]), math.sqrt(float(cov[0, 0])))
-                point = float(beta_hat["beta"])
+            guide = AutoDelta(blocked, init_loc_fn=init_to_median)
         else:
-            draws_u = (v0.double() + sd0.double() * torch.randn(num_draws, dim, generator=g,
-                                                               dtype=torch.float64))
-            if not model.per_person:
-                point, mean, lo, hi = _interval_normal(float(v0[0]), float(sd0[0]))
-            point_trace = model.beta_per_trace(_unpack(model, v0))
-            diag["guide_sd"] = sd0.tolist()
-        beta_point_trace = point_trace
-        theta_post, is_ess = _draw_diagnostics(model, draws_u, g, method, beta_point_trace)
-        if is_ess is not None:
-            diag["is_ess"], diag["is_draws"] = is_ess
-    draws = _draw_dict(model, draws_u)
+            guide = AutoNormal(blocked, init_loc_fn=init_to_median, init_scale=0.1)
+        elbo = _optimise(model, guide, num_steps=steps, lr=lr, progress=progress)
+        names = _latent_names(model)
+        if method == "map":
+            med = guide.median()
+            return (torch.cat([_to_unconstrained(n, med[n]).reshape(-1) for n in names]),
+                    None, elbo)
+        locs, scales = [], []
+        for n in names:
+            lc, sc = guide._get_loc_and_scale(n)
+            locs.append(lc.detach().reshape(-1))
+            scales.append(sc.detach().reshape(-1))
+        return torch.cat(locs).to(dtype), torch.cat(scales).to(dtype), elbo
+
+
+def _laplace(model: BetaModel, v0: torch.Tensor, notes: list):
+    """The MAP estimate and the Laplace approximation N(v, (−H)⁻¹) of the posterior of the
+    unconstrained latents. Returns ``(v̂, v, cov)``: the mode of the constrained density
+    (the point estimate), the mode of the log-β density and the covariance."""
+    dtype = model.game.dtype
+    dim = v0.shape[0]
+    if model.share_beta:
+        # the objective is stochastic (the tracker re-runs): keep Adam's mode and take the
+        # Laplace Hessian with the tracker's randomness held fixed
+        v, H, ok = v0, _fixed_hessian(model, v0), True
+    else:
+        # polish Adam's AutoDelta mode with Newton steps on the same objective, then find
+        # the mode of the log-β density for the Laplace approximation
+        v_d, _, ok_d = _newton(model, v0, delta=True)
+        if ok_d:
+            v0 = v_d
+        else:
+            notes.append("Newton polishing of the MAP failed; the estimate is Adam's")
+        v, H, ok = _newton(model, v0, delta=False)
+        if not ok:  # fall back to the curvature at the AutoDelta mode
+            v, H = v0, _hessian(lambda x: _log_joint(model, x), v0)
+            ok = True
+    cov = None
+    if ok:
+        try:
+            cov = torch.linalg.inv(-H)
+            torch.linalg.cholesky(cov)
+        except RuntimeError:
+            cov = None
+    if cov is None:
+        notes.append("the log posterior is not concave at the mode; the interval falls "
+                     "back to the prior's spread")
+        v = v0
+        cov = torch.eye(dim, dtype=dtype) * model.prior_scale ** 2
+    return v0, v, cov
+
+
+def _fit_nuts(model: BetaModel, g: torch.Generator, *, seed: int, progress,
+              num_warmup: int = 500, num_samples: int = 500, num_chains: int = 4,
+              ) -> _Posterior:
+    """Pyro's NUTS on the unconstrained latents (log β; θ̂ summed out exactly inside the
+    potential −log p(v, data), :func:`_log_joint`), ``num_chains`` chains run one after
+    the other from over-dispersed starts; R̂ and bulk/tail ESS from ArviZ.
+
+    With ``share_beta`` the tracker re-runs at every β with its random numbers held
+    fixed (common random numbers), so the potential is a deterministic, smooth function
+    of β, as Hamiltonian Monte Carlo needs."""
+    from pyro.infer.mcmc import MCMC, NUTS
+
+    dtype = model.game.dtype
+    dim = 1 if not model.per_person else 2 + len(model.person_names)
+    fixed = model.settings.seed if model.share_beta else None
+
+    def potential(params):
+        return -_log_joint(model, params["v"], seed=fixed)
+
+    chains, stats = [], []
+    total = num_chains * (num_warmup + num_samples)
+    for c in range(num_chains):
+        pyro.set_rng_seed(seed * 1000 + c)
+        start = torch.zeros(dim, dtype=dtype)
+        start[0] = model.prior_loc + 0.5 * model.prior_scale * float(
+            torch.randn((), generator=g, dtype=torch.float64))
+        kernel = NUTS(potential_fn=potential, adapt_step_size=True, adapt_mass_matrix=True,
+                      max_tree_depth=8)
+        done = c * (num_warmup + num_samples)
+
+        def hook(kernel, samples, stage, i, done=done):
+            if progress is not None:
+                progress(done + i + 1 + (num_warmup if stage == "Sample" else 0), total, None)
+
+        mcmc = MCMC(kernel, num_samples=num_samples, warmup_steps=num_warmup,
+                    initial_params={"v": start}, disable_progbar=True, hook_fn=hook)
+        mcmc.run()
+        chains.append(mcmc.get_samples()["v"].detach().to(torch.float64).reshape(
+            num_samples, dim))
+        d = mcmc.diagnostics()
+        stats.append({"divergences": len(d.get("divergences", {}).get("chain 0", [])),
+                      "step_size": float(kernel.step_size)})
+    draws_u = torch.cat(chains)  # [chain · draw, dim], chain-major
+    beta = draws_u[:, 0].exp()
+    point, mean, lo, hi = _quantiles(beta)
+    diag = {"num_chains": num_chains, "num_warmup": num_warmup, "num_samples": num_samples,
+            "divergences": sum(s["divergences"] for s in stats),
+            "step_size": [s["step_size"] for s in stats]}
+    diag.update(_chain_diagnostics(torch.stack(chains)[..., 0]))
+    notes = []
+    if diag["r_hat"] > 1.01:
+        notes.append(f"R̂ = {diag['r_hat']:.3f} > 1.01: the NUTS chains disagree; run longer")
+    if diag["divergences"]:
+        notes.append(f"{diag['divergences']} divergent NUTS transitions")
+    sub = draws_u[torch.randperm(draws_u.shape[0], generator=g)[:64]].to(dtype)
+    with torch.no_grad():
+        theta_post = torch.stack([model.theta_posterior(model.log_lik_table(
+            model.beta_per_trace(_unpack(model, v)), seed=fixed)) for v in sub]).mean(0)
+    point_trace = model.beta_per_trace(_unpack(model, draws_u[:, :].median(0).values.to(dtype)))
+    return _Posterior(point=point, mean=mean, lo=lo, hi=hi, draws_u=draws_u,
+                      theta_post=theta_post, point_trace=point_trace, diag=diag, notes=notes)
+
+
+def _chain_diagnostics(x: torch.Tensor) -> dict:
+    """Rank-normalised split R̂ and bulk/tail ESS (ArviZ) of draws ``[chain, draw]``."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz as az
+    arr = x.detach().cpu().numpy()
+    return {"r_hat": float(az.rhat(arr)), "ess_bulk": float(az.ess(arr, method="bulk")),
+            "ess_tail": float(az.ess(arr, method="tail"))}
+
+
+def _result(model: BetaModel, method: str, post: _Posterior) -> FitResult:
+    """The :class:`FitResult` of one method's posterior: draws in named coordinates,
+    per-person summaries, and the all-actions-optimal check."""
+    draws = _draw_dict(model, post.draws_u)
+    point, mean, lo, hi = post.point, post.mean, post.lo, post.hi
+    person_beta = None
     if model.per_person:
         pop = draws["log_beta_loc"].exp()
-        point = math.exp(float(draws_u[:, 0].median())) if method == "svi" else math.exp(
-            float(v0[0]))
+        if method == "map" and post.v_point is not None:
+            point = math.exp(float(post.v_point[0]))
+        else:
+            point = math.exp(float(post.draws_u[:, 0].median()))
         _, mean, lo, hi = _quantiles(pop)
         person_beta = {}
         for j, name in enumerate(model.person_names):
-            bj = draws["beta"][:, j]
-            qm, _, ql, qh = _quantiles(bj)
+            qm, _, ql, qh = _quantiles(draws["beta"][:, j])
             person_beta[name] = {"beta": qm, "lo": ql, "hi": qh}
-    all_opt = _all_optimal(model, beta_point_trace)
+    notes = list(post.notes)
+    all_opt, frac = _all_optimal(model, post.point_trace)
+    post.diag["optimal_fraction"] = frac
     if all_opt:
         msg = ("every human action in the traces is optimal under the fitted model, so the "
                "likelihood keeps increasing with β: the maximum-likelihood β is infinite and "
                f"the estimate (β = {point:.3g}) is set by the prior "
                f"(LogNormal({model.prior_loc:g}, {model.prior_scale:g})), not by the data")
         notes.append(msg)
-        warnings.warn(msg, RationalityUnidentifiedWarning, stacklevel=3)
+        warnings.warn(msg, RationalityUnidentifiedWarning, stacklevel=4)
     return FitResult(method=method, beta=float(point), beta_mean=float(mean),
                      beta_lo=float(lo), beta_hi=float(hi),
-                     theta_posterior=theta_post.to(dtype).detach(), trace_ids=[],
-                     draws=draws, person_beta=person_beta, elbo=elbo, diagnostics=diag,
-                     all_optimal=all_opt, notes=notes, grid=grid)
+                     theta_posterior=post.theta_post.to(model.game.dtype).detach(),
+                     trace_ids=[], draws=draws, person_beta=person_beta, elbo=post.elbo,
+                     diagnostics=post.diag, all_optimal=all_opt, notes=notes, grid=post.grid)
 
 
 def _to_unconstrained(name: str, value: torch.Tensor) -> torch.Tensor:

@@ -72,8 +72,13 @@ class TrackerSettings:
             Dirichlet(c · b_H⁽⁰⁾ + ε) (``None``: flat).
         initial_guess: b_H⁽⁰⁾ ``[theta]`` for ``prior_concentration``.
         atoms: ``(atoms [atom, theta], probs [atom])``: a finite prior over b_R⁽⁰⁾; with
-            ``kappa=None`` the tracker is then exact (:func:`exact_atom_tracker`).
+            ``kappa=None`` the tracker is then exact (:func:`exact_atom_tracker`) unless
+            ``enumerate_atoms=False``.
         seed: seed of the tracker's generators (one per trace: seed + trace index).
+        resampling: the differentiable filter's resampling (``"scibior-wood"``, the
+            default; ``"stop-gradient"`` and ``"soft"`` are biased, for comparison).
+        enumerate_atoms: with atoms and no jitter, enumerate them exactly (True) or run
+            the particle filter all the same (False; for checks of the SMC gradients).
     """
 
     num_particles: int = 100
@@ -83,6 +88,8 @@ class TrackerSettings:
     initial_guess: torch.Tensor | None = None
     atoms: tuple[torch.Tensor, torch.Tensor] | None = None
     seed: int = 0
+    resampling: str = "scibior-wood"
+    enumerate_atoms: bool = True
 
 
 class BetaModel:
@@ -153,7 +160,7 @@ class BetaModel:
             ``beta_r`` when it requires grad.
         """
         st = self.settings
-        if st.atoms is not None and st.kappa is None:
+        if st.atoms is not None and st.kappa is None and st.enumerate_atoms:
             b_h, _ = exact_atom_tracker(self.robot, st.atoms[0], st.atoms[1], self.states,
                                         self.actions_r, self.actions_h, beta_r=beta_r)
             return b_h, torch.full(self.states.shape, float("nan"), dtype=self.game.dtype)
@@ -161,7 +168,8 @@ class BetaModel:
         gens = [torch.Generator().manual_seed(base * 100_003 + i) for i in range(self.num_traces)]
         tracker = DifferentiableTracker(
             self.robot, num_particles=st.num_particles, kappa=st.kappa,
-            jitter_floor=st.jitter_floor, prior_concentration=st.prior_concentration)
+            jitter_floor=st.jitter_floor, prior_concentration=st.prior_concentration,
+            resampling=st.resampling)
         guess = None
         if st.initial_guess is not None:
             guess = torch.as_tensor(st.initial_guess, dtype=self.game.dtype).expand(
@@ -171,34 +179,39 @@ class BetaModel:
         return b_h, ess
 
     # ------------------------------------------------------------ likelihood
-    def beliefs(self, beta_trace) -> torch.Tensor:
-        """b_H(b_R) ``[trace, time, theta]`` at β (re-tracked when ``share_beta``; fresh
-        tracker randomness per call, so gradients are stochastic but unbiased in the
-        Ścibior–Wood sense)."""
+    def beliefs(self, beta_trace, *, seed: int | None = None) -> torch.Tensor:
+        """b_H(b_R) ``[trace, time, theta]`` at β (re-tracked when ``share_beta``).
+
+        ``seed=None``: fresh tracker randomness per call (gradients stochastic but
+        unbiased in the Ścibior–Wood sense); an int fixes the tracker's random numbers
+        (common random numbers: a deterministic function of β)."""
         if not self.share_beta:
             return self.belief_h
-        self._generation += 1
+        if seed is None:
+            self._generation += 1
+            seed = self.settings.seed + self._generation
         beta_r = beta_trace if isinstance(beta_trace, torch.Tensor) else torch.tensor(
             float(beta_trace), dtype=self.game.dtype)
-        b_h, ess = self.track(beta_r, seed=self.settings.seed + self._generation)
+        b_h, ess = self.track(beta_r, seed=seed)
         self.tracker_ess = ess.detach()
         return b_h
 
-    def log_pi(self, beta_trace) -> torch.Tensor:
+    def log_pi(self, beta_trace, *, seed: int | None = None) -> torch.Tensor:
         """log π_H(· | s⁽ᵗ⁾, b_H⁽ᵗ⁾, a_R⁽ᵗ⁾, θ; β) ``[trace, time, theta, action_h]``.
 
         Args:
             beta_trace: β as a float, a 0-d tensor, or per trace ``[trace]``.
+            seed: the tracker's random numbers with ``share_beta`` (see :meth:`beliefs`).
         """
-        b_h = self.beliefs(beta_trace)
+        b_h = self.beliefs(beta_trace, seed=seed)
         beta = beta_trace
         if isinstance(beta, torch.Tensor) and beta.dim() == 1:
             beta = beta[:, None].expand(self.num_traces, self.num_steps)
         return human_log_lik(self.planner, self.states, b_h, self.actions_r, beta)
 
-    def log_lik_table(self, beta_trace) -> torch.Tensor:
+    def log_lik_table(self, beta_trace, *, seed: int | None = None) -> torch.Tensor:
         """Σ_t log π_H(a_H⁽ᵗ⁾ | …, θ; β) per trace and θ, ``[trace, theta]``."""
-        lp = self.log_pi(beta_trace)  # [trace, time, Θ, AH]
+        lp = self.log_pi(beta_trace, seed=seed)  # [trace, time, Θ, AH]
         idx = self.actions_h[..., None, None].expand(*lp.shape[:-1], 1)
         ll = lp.gather(-1, idx).squeeze(-1)  # [trace, time, Θ]
         return (ll * self.mask[..., None]).sum(1)
