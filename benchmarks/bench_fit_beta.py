@@ -1,90 +1,251 @@
-"""Recovery of β by ``fit_beta`` on simulated ChefWorld 4 × 3 traces.
+"""Recovery, calibration and speed of ``fit_beta`` on simulated ChefWorld 4 × 3 traces.
 
-For each true β ∈ {0.5, 1, 2, 5} and each repetition, simulate 10 traces × 200 steps
-with ``pfhdp simulate``'s agents (the human and the robot's model of her share β, as with
-``--beta``), fit β with θ̂ unknown, and record the relative error of the point estimate,
-whether the 90% interval covers the truth, and the fit time.
+Three parts (all single-threaded torch):
 
-    .venv/bin/python benchmarks/bench_fit_beta.py                  # 10 repetitions
-    .venv/bin/python benchmarks/bench_fit_beta.py --reps 2 --methods grid   # quick look
+* ``recovery`` — for each true β ∈ {0.5, 1, 2, 5} and each repetition, simulate 10 traces ×
+  200 steps with ``pfhdp simulate``'s agents (the human and the robot's model of her share
+  β, as with ``--beta``), fit β with θ̂ unknown by each method, and record the relative
+  error of the posterior mean and of the point estimate, and whether the 90 % interval
+  covers the truth. One JSON row per fit is appended to ``--out`` as it finishes (a
+  killed run keeps its rows; ``--resume`` skips the fits already there).
+* ``sbc`` — simulation-based calibration (Talts et al. 2018): draw β from the fit's prior
+  LogNormal(0, 1), simulate a small data set (3 traces × 100 steps), take L = 99 draws
+  from the exact grid posterior and record the rank of the true β among them. Under a
+  calibrated posterior the ranks are uniform on {0, …, L}: a χ² test over 10 bins gives
+  the p-value, the rank histogram is written to ``--png``.
+* ``timing`` — wall time of one MAP fit of 10 × 200 traces, one share-beta MAP fit and
+  one NUTS fit (500 warm-up + 500 draws per chain).
 
-Prints one table row per (method, β): mean |β̂ − β|/β, max relative error, coverage
-(out of the repetitions), mean fit seconds.
+    python benchmarks/bench_fit_beta.py recovery --reps 20 --methods map grid nuts --out rec.jsonl
+    python benchmarks/bench_fit_beta.py sbc --draws 100 --out sbc.jsonl --png sbc.png
+    python benchmarks/bench_fit_beta.py timing
+    python benchmarks/bench_fit_beta.py table rec.jsonl          # the README table
+    python benchmarks/bench_fit_beta.py recovery --smoke          # seconds: pipeline check
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
+import warnings
+from pathlib import Path
 
 import torch
 
 from pfhdp_torch import build_agents, load_model, simulate
+from pfhdp_torch.errors import RationalityUnidentifiedWarning
 from pfhdp_torch.inference import TraceSet, build_beta_model, fit_beta, traces_from_result
 
 
-def run(betas, reps, n_traces, steps, methods, model="chefworld-4x3", theta_known=False):
-    cfg = load_model(model)
+def _traces(cfg, game, beta, seeds, steps):
+    agents = build_agents(cfg, beta=beta, game=game)
+    result = simulate(agents, steps=steps, seeds=seeds)
+    ts = TraceSet(traces_from_result(result, game=game, model=cfg.name, robot=agents.robot,
+                                     tracker=agents.tracker), game=game)
+    return ts, result
+
+
+def _done(path: Path) -> set:
+    if not path.exists():
+        return set()
+    keys = set()
+    for line in path.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            keys.add((r["method"], r["beta"], r["rep"]))
+    return keys
+
+
+def _append(path: Path | None, row: dict) -> None:
+    print(json.dumps(row), flush=True)
+    if path is not None:
+        with path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+
+
+def recovery(args) -> None:
+    cfg = load_model(args.model)
     game = cfg.build_game()
-    rows = []
-    for beta in betas:
-        agents = build_agents(cfg, beta=beta, game=game)
-        for rep in range(reps):
-            seeds = [10_000 * rep + int(beta * 100) + i for i in range(n_traces)]
+    out = Path(args.out) if args.out else None
+    done = _done(out) if (out and args.resume) else set()
+    nuts = {"num_warmup": args.nuts_warmup, "num_samples": args.nuts_samples,
+            "num_chains": args.nuts_chains}
+    for rep in range(args.reps):
+        for beta in args.betas:
+            todo = [m for m in args.methods if (m, beta, rep) not in done]
+            if not todo:
+                continue
+            seeds = [10_000 * rep + int(beta * 100) + i for i in range(args.traces)]
+            ts, result = _traces(cfg, game, beta, seeds, args.steps)
             t0 = time.perf_counter()
-            result = simulate(agents, steps=steps, seeds=seeds)
-            sim_s = time.perf_counter() - t0
-            traces = TraceSet(traces_from_result(result, game=game, model=cfg.name,
-                                                 robot=agents.robot, tracker=agents.tracker),
-                              game=game)
-            t0 = time.perf_counter()
-            bm = build_beta_model(traces, cfg, theta_known=theta_known, seed=rep)
+            bm = build_beta_model(ts, cfg, seed=rep)
             track_s = time.perf_counter() - t0
-            for method in methods:
-                fit = fit_beta(traces, cfg, method=method, model=bm, seed=rep)
-                row = {"method": method, "beta": beta, "rep": rep, "estimate": fit.beta,
-                       "lo": fit.beta_lo, "hi": fit.beta_hi,
-                       "rel_error": abs(fit.beta - beta) / beta,
-                       "covered": fit.beta_lo <= beta <= fit.beta_hi,
-                       "fit_s": fit.seconds + track_s, "sim_s": sim_s,
-                       "theta_correct": float((fit.theta_posterior.argmax(-1)
-                                               == result.theta).float().mean())}
-                rows.append(row)
-                print(json.dumps(row), flush=True)
-    return rows
+            for method in todo:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RationalityUnidentifiedWarning)
+                    fit = fit_beta(ts, cfg, method=method, model=bm, seed=rep, **nuts)
+                d = fit.diagnostics
+                _append(out, {
+                    "method": method, "beta": beta, "rep": rep, "estimate": fit.beta,
+                    "mean": fit.beta_mean, "lo": fit.beta_lo, "hi": fit.beta_hi,
+                    "rel_error_mean": abs(fit.beta_mean - beta) / beta,
+                    "rel_error_point": abs(fit.beta - beta) / beta,
+                    "covered": fit.beta_lo <= beta <= fit.beta_hi,
+                    "fit_s": fit.seconds, "track_s": track_s,
+                    "theta_correct": float((fit.theta_posterior.argmax(-1)
+                                            == result.theta).float().mean()),
+                    "r_hat": d.get("r_hat"), "ess_bulk": d.get("ess_bulk"),
+                    "robot_model": cfg.human.robot_model})
 
 
 def table(rows) -> str:
-    out = ["| method | β | mean rel. error | max rel. error | 90% coverage | θ̂ MAP correct "
-           "| fit time (s) |", "|---|---|---|---|---|---|---|"]
-    keys = sorted({(r["method"], r["beta"]) for r in rows})
-    for method, beta in keys:
+    out = ["| method | β | mean rel. error of the posterior mean (max) | rel. error of the "
+           "point estimate | 90 % interval covers β | θ̂ MAP correct | fit time (s) |",
+           "|---|---|---|---|---|---|---|"]
+    for method, beta in sorted({(r["method"], r["beta"]) for r in rows}):
         rs = [r for r in rows if r["method"] == method and r["beta"] == beta]
         n = len(rs)
         out.append(
-            f"| {method} | {beta:g} | {sum(r['rel_error'] for r in rs) / n:.1%} "
-            f"| {max(r['rel_error'] for r in rs):.1%} | {sum(r['covered'] for r in rs)}/{n} "
+            f"| {method} | {beta:g} | {sum(r['rel_error_mean'] for r in rs) / n:.1%} "
+            f"({max(r['rel_error_mean'] for r in rs):.1%}) "
+            f"| {sum(r['rel_error_point'] for r in rs) / n:.1%} "
+            f"| {sum(r['covered'] for r in rs)}/{n} "
             f"| {sum(r['theta_correct'] for r in rs) / n:.0%} "
             f"| {sum(r['fit_s'] for r in rs) / n:.1f} |")
     return "\n".join(out)
 
 
-def main():
+def sbc(args) -> None:
+    """Ranks of the true β among L posterior draws, for β drawn from the prior."""
+    cfg = load_model(args.model)
+    game = cfg.build_game()
+    out = Path(args.out) if args.out else None
+    g = torch.Generator().manual_seed(args.seed)
+    L = args.posterior_draws
+    rows = []
+    for i in range(args.draws):
+        log_beta = float(torch.randn((), generator=g, dtype=torch.float64))  # LogNormal(0, 1)
+        beta = math.exp(log_beta)
+        seeds = [500_000 + 100 * i + j for j in range(args.traces)]
+        ts, _ = _traces(cfg, game, beta, seeds, args.steps)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RationalityUnidentifiedWarning)
+            fit = fit_beta(ts, cfg, method=args.method, num_draws=L, seed=i)
+        draws = fit.draws["log_beta"]
+        rank = int((draws < log_beta).sum())
+        row = {"i": i, "beta": beta, "rank": rank, "L": L, "method": args.method,
+               "estimate": fit.beta}
+        rows.append(row)
+        _append(out, row)
+    report_sbc(rows, png=args.png, bins=args.bins)
+
+
+def report_sbc(rows, *, png=None, bins: int = 10) -> float:
+    """χ² test of uniform ranks over ``bins`` bins; draws the rank histogram."""
+    L = rows[0]["L"]
+    ranks = torch.tensor([r["rank"] for r in rows], dtype=torch.float64)
+    counts = torch.histc(ranks, bins=bins, min=-0.5, max=L + 0.5)
+    expected = len(rows) / bins
+    chi2 = float(((counts - expected) ** 2 / expected).sum())
+    p = float(torch.special.gammaincc(torch.tensor((bins - 1) / 2, dtype=torch.float64),
+                                      torch.tensor(chi2 / 2, dtype=torch.float64)))
+    print(f"SBC: {len(rows)} prior draws, L = {L} posterior draws each, {bins} bins: "
+          f"counts {counts.long().tolist()}, χ² = {chi2:.2f} (df {bins - 1}), p = {p:.3f}")
+    if png:
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(5, 3.2), layout="constrained")
+        ax = fig.subplots()
+        ax.bar(range(bins), counts.numpy(), width=0.9, color="C0")
+        ax.axhline(expected, color="k", ls="--", lw=1, label="uniform")
+        lo = expected - 1.96 * math.sqrt(expected * (1 - 1 / bins))
+        hi = expected + 1.96 * math.sqrt(expected * (1 - 1 / bins))
+        ax.axhspan(lo, hi, color="k", alpha=0.1, label="95 % band per bin")
+        ax.set_xlabel(f"rank of the true log β among {L} posterior draws ({bins} bins)")
+        ax.set_ylabel("count")
+        ax.set_title(f"SBC, {len(rows)} draws of β from the prior: χ² p = {p:.3f}")
+        ax.legend(fontsize=8)
+        fig.savefig(png, dpi=110)
+    return p
+
+
+def timing(args) -> None:
+    cfg = load_model(args.model)
+    game = cfg.build_game()
+    ts, _ = _traces(cfg, game, 2.0, list(range(args.traces)), args.steps)
+    t0 = time.perf_counter()
+    fit = fit_beta(ts, cfg, method="map")
+    print(f"map, {args.traces} traces × {args.steps} steps (tracker run included): "
+          f"{time.perf_counter() - t0:.1f} s (β̂ = {fit.beta:.3f})", flush=True)
+    t0 = time.perf_counter()
+    fit = fit_beta(ts, cfg, method="map", share_beta=True)
+    print(f"map --share-beta: {time.perf_counter() - t0:.1f} s (β̂ = {fit.beta:.3f})",
+          flush=True)
+    bm = build_beta_model(ts, cfg)
+    t0 = time.perf_counter()
+    fit = fit_beta(ts, cfg, method="nuts", model=bm, num_warmup=args.nuts_warmup,
+                   num_samples=args.nuts_samples, num_chains=args.nuts_chains)
+    print(f"nuts, {args.nuts_chains} chain(s) × ({args.nuts_warmup} warm-up + "
+          f"{args.nuts_samples} draws): {time.perf_counter() - t0:.1f} s (R̂ = "
+          f"{fit.diagnostics['r_hat']:.3f}, bulk ESS {fit.diagnostics['ess_bulk']:.0f})",
+          flush=True)
+
+
+def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--betas", type=float, nargs="+", default=[0.5, 1.0, 2.0, 5.0])
-    p.add_argument("--reps", type=int, default=10)
-    p.add_argument("--traces", type=int, default=10)
-    p.add_argument("--steps", type=int, default=200)
-    p.add_argument("--methods", nargs="+", default=["map", "grid"])
-    p.add_argument("--theta-known", action="store_true")
-    p.add_argument("--threads", type=int, default=1)
-    args = p.parse_args()
+    sub = p.add_subparsers(dest="cmd", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--model", default="chefworld-4x3")
+    common.add_argument("--threads", type=int, default=1)
+    common.add_argument("--nuts-warmup", type=int, default=500)
+    common.add_argument("--nuts-samples", type=int, default=500)
+    common.add_argument("--nuts-chains", type=int, default=2)
+    r = sub.add_parser("recovery", parents=[common])
+    r.add_argument("--betas", type=float, nargs="+", default=[0.5, 1.0, 2.0, 5.0])
+    r.add_argument("--reps", type=int, default=20)
+    r.add_argument("--traces", type=int, default=10)
+    r.add_argument("--steps", type=int, default=200)
+    r.add_argument("--methods", nargs="+", default=["map", "grid", "nuts"])
+    r.add_argument("--out", default=None, help="JSON Lines file the rows are appended to")
+    r.add_argument("--resume", action="store_true")
+    r.add_argument("--smoke", action="store_true", help="1 rep, 2 traces × 30 steps")
+    s = sub.add_parser("sbc", parents=[common])
+    s.add_argument("--draws", type=int, default=100)
+    s.add_argument("--posterior-draws", type=int, default=99)
+    s.add_argument("--traces", type=int, default=3)
+    s.add_argument("--steps", type=int, default=100)
+    s.add_argument("--method", default="grid")
+    s.add_argument("--bins", type=int, default=10)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", default=None)
+    s.add_argument("--png", default=None)
+    t = sub.add_parser("timing", parents=[common])
+    t.add_argument("--traces", type=int, default=10)
+    t.add_argument("--steps", type=int, default=200)
+    tb = sub.add_parser("table")
+    tb.add_argument("rows", nargs="+", help="JSON Lines files of recovery or sbc rows")
+    tb.add_argument("--png", default=None)
+    args = p.parse_args(argv)
+    if args.cmd == "table":
+        rows = [json.loads(x) for f in args.rows for x in Path(f).read_text().splitlines()
+                if x.strip()]
+        if rows and "rank" in rows[0]:
+            report_sbc(rows, png=args.png)
+        else:
+            print(table(rows))
+        return
     torch.set_num_threads(args.threads)
-    rows = run(args.betas, args.reps, args.traces, args.steps, args.methods,
-               theta_known=args.theta_known)
-    print()
-    print(table(rows))
+    if args.cmd == "recovery":
+        if args.smoke:
+            args.reps, args.traces, args.steps, args.betas = 1, 2, 30, [2.0]
+            args.nuts_warmup = args.nuts_samples = 30
+        recovery(args)
+    elif args.cmd == "sbc":
+        sbc(args)
+    else:
+        timing(args)
 
 
 if __name__ == "__main__":

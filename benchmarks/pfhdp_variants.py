@@ -5,6 +5,10 @@ Runs 200-step episodes for the given seeds and prints, per variant, the final b_
 PFHDP as in the model file, depth 0, the oracle human, no tracker jitter, N_b = 1000.
 
     python benchmarks/pfhdp_variants.py [--model chefworld-4x3] [--seeds 20] [--steps 200]
+                                        [--robot-model soft|argmax]
+
+``--robot-model`` overrides the model file's ``[human] robot_model`` (the human's model of
+the robot inside her planning, docs/model.md §2.3). Single-threaded torch.
 """
 
 from __future__ import annotations
@@ -12,6 +16,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+
+import torch
 
 from pfhdp_torch import BeliefTracker, build_agents, load_model, simulate
 
@@ -21,8 +27,13 @@ def main(argv=None) -> int:
     p.add_argument("--model", default="chefworld-4x3")
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--robot-model", choices=["soft", "argmax"], default=None)
     args = p.parse_args(argv)
+    torch.set_num_threads(1)
     cfg = load_model(args.model)
+    if args.robot_model is not None:
+        cfg.human.robot_model = args.robot_model
+    print(f"{cfg.name}, robot model in the human's planning: {cfg.human.robot_model}")
     game = cfg.build_game()
     seeds = list(range(args.seeds))
     t = cfg.tracker

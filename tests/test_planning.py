@@ -712,3 +712,29 @@ def test_model_file_robot_model_key():
     assert 'robot_model = "argmax"' in cfg.to_toml()
     with pytest.raises(ModelFileError, match=r"\[human\] robot_model"):
         parse_model({**base, "human": {"robot_model": "greedy"}})
+
+
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
+@pytest.mark.parametrize("depth", [0, 1, 2])
+@pytest.mark.parametrize("name", ["stochastic-terminal", "deterministic"])
+def test_log_pi_h_at_observed_action_equals_evaluate(name, depth, robot_model):
+    # the likelihood's shortcut (one a_R per element) against evaluate() gathered, for a
+    # float β and a 0-d β in the graph (values and gradients)
+    game, _ = _game_pair(name)
+    planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
+    rng = np.random.default_rng(40)
+    b = torch.as_tensor(_random_beliefs(rng, 6, game.num_thetas))
+    s = torch.as_tensor(rng.integers(0, game.num_states, 6))
+    a_r = torch.as_tensor(rng.integers(0, game.num_actions_r, 6))
+    i = torch.arange(6)
+    for beta in (0.8, 2.0):
+        ref = planner.evaluate(s, b, beta).log_pi_h[i, :, a_r]  # [6, AH, Θ]
+        got = planner.log_pi_h_at(s, b, a_r, beta)
+        torch.testing.assert_close(got, ref, rtol=0, atol=1e-12)
+        bt = torch.tensor(beta, dtype=F64, requires_grad=True)
+        (g_ref,) = torch.autograd.grad(planner.evaluate(s, b, bt).log_pi_h[i, :, a_r].sum(), bt)
+        got = planner.log_pi_h_at(s, b, a_r, bt)
+        torch.testing.assert_close(got.detach(), ref, rtol=0, atol=1e-12)
+        (g,) = torch.autograd.grad(got.sum(), bt)
+        torch.testing.assert_close(g, g_ref, rtol=0, atol=1e-10)

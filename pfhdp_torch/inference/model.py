@@ -56,9 +56,8 @@ def human_log_lik(planner: BeliefSpacePlanner, states: torch.Tensor, belief_h: t
     Returns:
         ``[*batch, theta, action_h]`` log-probabilities (normalised over ``action_h``).
     """
-    lp = planner.evaluate(states, belief_h, beta).log_pi_h  # [*batch, AH, AR, Θ]
-    idx = actions_r[..., None, None, None].expand(*lp.shape[:-2], 1, lp.shape[-1])
-    return lp.gather(-2, idx).squeeze(-2).transpose(-1, -2)  # [*batch, Θ, AH]
+    lp = planner.log_pi_h_at(states, belief_h, actions_r, beta)  # [*batch, AH, Θ]
+    return lp.transpose(-1, -2)  # [*batch, Θ, AH]
 
 
 @dataclass

@@ -459,7 +459,11 @@ class BeliefSpacePlanner:
             beta_succ = beta[..., None, None, None].expand(nxt.shape)
             w_n = self._leaf(nxt, beta_succ, need_q=False)[2].squeeze(-3)  # [*G,AH,AR,K,AR',Θ]
             m_t = _m_soft_transposed(_scaled_pi(log_pi0), w_n)
-        um = belief @ m_t  # [*G, N, L + AH·AR]
+        few = belief.shape[-2] <= 4  # tiny matrices: broadcast products beat batched matmuls
+        if few:
+            um = (belief.unsqueeze(-1) * m_t.unsqueeze(-3)).sum(-2)  # [*G, N, L + AH·AR]
+        else:
+            um = belief @ m_t
         bshape = belief.shape[:-1]
         z = um[..., L:].clamp_min(torch.finfo(um.dtype).tiny)  # Z [*G, N, AH·AR]
         util = um[..., :L].view(*bshape, A2, AH, AR, K) / z.view(*bshape, 1, AH, AR, 1)
@@ -468,7 +472,10 @@ class BeliefSpacePlanner:
         p_r = torch.softmax(self.soft_rationality * util, -4).view(*bshape, A2, AH * AR * K)
         # V⁰(s'_k, b', θ) = Σ_{a'} π_R(a') W⁰(s'_k, a', θ), with j = (a_H, a_R, k)
         w_j = w_n.reshape(*w_n.shape[:-5], AH * AR * K, A2, TH)  # [*G, J, AR', Θ]
-        v = torch.einsum("...naj,...jat->...njt", p_r, w_j)
+        if few:
+            v = (p_r.unsqueeze(-1) * w_j.transpose(-2, -3).unsqueeze(-4)).sum(-3)
+        else:
+            v = torch.einsum("...naj,...jat->...njt", p_r, w_j)
         v = v.view(*bshape, AH, AR, K, TH)  # [*G, N, AH, AR, K, Θ]
         # Eq. 3/7: Q¹ = r + γ Σ_{s'} T(s'|s,a_H,a_R) V⁰(s', b', θ)
         if K == 1:
@@ -482,6 +489,89 @@ class BeliefSpacePlanner:
         log_pi = torch.log_softmax(b_ * q, dim=-3)  # Eq. 1
         w = (log_pi.exp() * q).sum(-3)  # [*G, N, AR, Θ]
         return q, log_pi, w
+
+    def _soft_tables_at(self, entry):
+        """The soft depth-1 tables of :meth:`_soft_tables` regrouped per (state, a_R) row
+        ``s · AR + a_R`` for :meth:`log_pi_h_at`: ``[M | π̃]ᵀ`` ``[S·AR, Θ, AR'·AH·K + AH]``,
+        W⁰ at the successors ``[S·AR, AH·K, AR', Θ]``, r ``[S·AR, AH, Θ]`` and T
+        ``[S·AR, AH, K]``; ``None`` when the game is too large to keep them."""
+        cache = entry.m_tables
+        if "soft_at" not in cache:
+            tables = self._soft_tables(entry)
+            if tables is None:
+                cache["soft_at"] = None
+            else:
+                game = self.game
+                m_t, w_n = tables
+                S, TH = game.num_states, game.num_thetas
+                AH, AR, K = game.next_state.shape[1:]
+                A2 = AR
+                L = A2 * AH * AR * K
+                m = m_t[..., :L].reshape(S, TH, A2, AH, AR, K).permute(0, 4, 1, 2, 3, 5)
+                z = m_t[..., L:].reshape(S, TH, AH, AR).permute(0, 3, 1, 2)
+                m_r = torch.cat([m.reshape(S * AR, TH, A2 * AH * K),
+                                 z.reshape(S * AR, TH, AH)], -1).contiguous()
+                w_r = w_n.permute(0, 2, 1, 3, 4, 5).reshape(S * AR, AH * K, A2, TH)
+                r_r = game.reward.permute(0, 2, 1, 3).reshape(S * AR, AH, TH)
+                p_r = game.next_prob.permute(0, 2, 1, 3).reshape(S * AR, AH, K)
+                cache["soft_at"] = (m_r, w_r.contiguous(), r_r.contiguous(), p_r.contiguous())
+        return cache["soft_at"]
+
+    def log_pi_h_at(self, state: torch.Tensor, belief: torch.Tensor, action_r: torch.Tensor,
+                    beta: float | torch.Tensor, *, depth: int | None = None) -> torch.Tensor:
+        """log π_Hᵈ(a_H | s, b, a_R, θ) (Eq. 1) at one robot action per element: what the
+        likelihood of recorded human actions needs.
+
+        Args:
+            state: ``[*batch]`` long; belief: ``[*batch, theta]``; action_r: ``[*batch]``
+                long; beta: as :meth:`evaluate`.
+        Returns:
+            ``[*batch, action_h, theta]``; the same numbers as ``evaluate(...).log_pi_h``
+            at ``action_r``. At depth 1 under the soft robot model with one β it computes
+            only the observed a_R's successors (A_R times less work); otherwise it
+            evaluates every a_R and gathers.
+        """
+        d = self.depth if depth is None else depth
+        state = torch.as_tensor(state, dtype=torch.long)
+        action_r = torch.as_tensor(action_r, dtype=torch.long)
+        if d == 1 and self.robot_model == "soft" and _is_scalar(beta):
+            if isinstance(beta, torch.Tensor):
+                beta = beta.to(belief.dtype)
+            try:
+                entry = self._leaf_entry(beta)
+                tables = self._soft_tables_at(entry)
+            finally:
+                self._grad_entry = None
+            if tables is not None:
+                return self._level_one_soft_at(state, belief, action_r, beta, tables)
+        lp = self.evaluate(state, belief, beta, depth=d).log_pi_h  # [*batch, AH, AR, Θ]
+        idx = action_r[..., None, None, None].expand(*lp.shape[:-2], 1, lp.shape[-1])
+        return lp.gather(-2, idx).squeeze(-2)
+
+    def _level_one_soft_at(self, state, belief, action_r, beta, tables):
+        """:meth:`_level_one_soft` at one a_R per element (see :meth:`log_pi_h_at`)."""
+        game = self.game
+        m_r, w_r, r_r, p_r = tables
+        AH, K = game.num_actions_h, game.next_state.shape[-1]
+        A2, TH = game.num_actions_r, belief.shape[-1]
+        L = A2 * AH * K
+        row = state * game.num_actions_r + action_r  # [*B]
+        m = _take(m_r, row)  # [*B, Θ, L + AH]
+        um = (belief.unsqueeze(-1) * m).sum(-2)  # [*B, L + AH]
+        bshape = belief.shape[:-1]
+        z = um[..., L:].clamp_min(torch.finfo(um.dtype).tiny)  # Z [*B, AH]
+        util = um[..., :L].view(*bshape, A2, AH, K) / z.view(*bshape, 1, AH, 1)
+        p = torch.softmax(self.soft_rationality * util, -3).view(*bshape, A2, AH * K)
+        w = _take(w_r, row)  # [*B, AH·K, AR', Θ]
+        v = (p.unsqueeze(-1) * w.transpose(-2, -3)).sum(-3).view(*bshape, AH, K, TH)
+        if K == 1:
+            future = v.squeeze(-2)
+        else:
+            future = (_take(p_r, row)[..., None] * v).sum(-2)
+        q = torch.add(_take(r_r, row), future, alpha=game.gamma)  # [*B, AH, Θ]
+        if self._has_terminal:
+            q = q.masked_fill(_take(game.terminal, state)[..., None, None], 0.0)
+        return torch.log_softmax(beta * q, dim=-2)  # Eq. 1
 
     # ----------------------------------------------------------------- public
     def evaluate(

@@ -1,0 +1,147 @@
+"""``fit_beta`` on the trace likelihood (docs/model.md §7): NUTS with real chains, MAP
+through the tracker with ``share_beta``, and the all-actions-optimal warning.
+
+The tiny game and its exact (atom-prior, no-jitter) tracker are those of
+``tests/test_likelihood.py``; there the exact 1-D posterior of log β on a fine grid is the
+reference every method is compared with.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import pytest
+import torch
+from test_likelihood import _atoms, _cfg, _history, _trace
+
+from pfhdp_torch import RationalityUnidentifiedWarning, build_agents, load_model, simulate
+from pfhdp_torch.cli import main
+from pfhdp_torch.inference import (
+    TraceSet,
+    TrackerSettings,
+    build_beta_model,
+    fit_beta,
+    traces_from_result,
+    write_traces,
+)
+from pfhdp_torch.inference.fit import _log_joint
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    cfg = _cfg(1)
+    game = cfg.build_game(dtype=F64)
+    ts = TraceSet([_trace(f"t{i}", _history(10 + i, 30)) for i in range(4)], game)
+    return cfg, ts
+
+
+def _fine_grid(model, lo=-3.0, hi=3.0, n=601, seed=None):
+    """Brute-force posterior of u = log β on a fine grid: (u, normalised weights)."""
+    u = torch.linspace(lo, hi, n, dtype=F64)
+    with torch.no_grad():
+        lj = torch.stack([_log_joint(model, x.reshape(1), seed=seed) for x in u])
+    return u, torch.softmax(lj.double(), 0)
+
+
+def _quantile(u, w, q):
+    return float(u[int(torch.searchsorted(w.cumsum(0), torch.tensor(q, dtype=F64)))])
+
+
+def test_nuts_matches_the_exact_posterior_and_reports_chains(tiny):
+    cfg, ts = tiny
+    st = TrackerSettings(kappa=None, atoms=_atoms())
+    model = build_beta_model(ts, cfg, tracker=st)
+    fit = fit_beta(ts, cfg, method="nuts", model=model, num_warmup=150, num_samples=200,
+                   num_chains=2, seed=1)
+    d = fit.diagnostics
+    assert d["num_chains"] == 2 and d["num_samples"] == 200
+    assert d["r_hat"] < 1.05 and d["ess_bulk"] > 50, d
+    idata = fit.to_inference_data()
+    assert idata.posterior["beta"].shape == (2, 200)
+    summary = fit.summary()
+    assert {"r_hat", "ess_bulk", "ess_tail"} <= set(summary["diagnostics"])
+    u, w = _fine_grid(model)
+    sd = math.sqrt(float((w * u * u).sum() - (w * u).sum() ** 2))
+    # the NUTS quantiles of log β agree with the brute-force grid to a fraction of the
+    # posterior sd (Monte Carlo error of ~100 effective draws: ≈ 0.1–0.2 sd)
+    for q, got in ((0.05, fit.beta_lo), (0.5, fit.beta), (0.95, fit.beta_hi)):
+        assert abs(math.log(got) - _quantile(u, w, q)) < 0.35 * sd, (q, got, sd)
+
+
+def test_share_beta_map_optimises_through_the_tracker(tiny):
+    # β_R = β on the exact tracker: the MAP is the mode of the brute-force posterior of
+    # the shared-β model, not of the model with β_R fixed at the recorded value
+    cfg, ts = tiny
+    st = TrackerSettings(kappa=None, atoms=_atoms())
+    shared = build_beta_model(ts, cfg, tracker=st, share_beta=True)
+    fixed = build_beta_model(ts, cfg, tracker=st)
+    fit = fit_beta(ts, cfg, method="map", model=shared, num_steps=150, lr=0.1)
+    # the AutoDelta mode maximises the density of β (log p(log β) − log β)
+    modes = {}
+    for name, m in (("shared", shared), ("fixed", fixed)):
+        u, w = _fine_grid(m)
+        modes[name] = float(u[int((w.log() - u).argmax())])
+    assert abs(math.log(fit.beta) - modes["shared"]) < 0.02, (fit.beta, modes)
+    assert abs(modes["shared"] - modes["fixed"]) > 0.05, modes  # the tracker path matters
+
+
+@pytest.fixture(scope="module")
+def rational_chef():
+    # a β = 10⁶ human at depth 1: every action optimal (ChefWorld 4 × 3)
+    cfg = load_model("chefworld-4x3")
+    game = cfg.build_game()
+    ag = build_agents(cfg, beta=1e6, game=game)
+    res = simulate(ag, steps=60, seeds=[0, 1, 2])
+    trs = traces_from_result(res, game=game, model=cfg.name, robot=ag.robot,
+                             tracker=ag.tracker)
+    return cfg, TraceSet(trs, game)
+
+
+def test_all_optimal_beta_1e6_depth_1_is_flagged(rational_chef, tmp_path, capsys):
+    cfg, ts = rational_chef
+    assert cfg.human.depth == 1
+    with pytest.warns(RationalityUnidentifiedWarning, match="maximum-likelihood β is infinite"):
+        fit = fit_beta(ts, cfg, method="grid", grid_size=41)
+    assert fit.all_optimal and fit.diagnostics["optimal_fraction"] == 1.0
+    # the CLI: the warning on stderr, and all_optimal / the note in fit.json
+    path = write_traces(tmp_path / "t.jsonl", ts)
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")
+        rc = main(["fit-beta", str(path), "--model", "chefworld-4x3", "--method", "grid",
+                   "--grid-size", "41", "--out", str(tmp_path / "fit"), "--no-progress"])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "RationalityUnidentifiedWarning" in err and "infinite" in err, err
+    out = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    assert out["all_optimal"] is True and any("infinite" in n for n in out["notes"])
+
+
+def test_a_beta_2_human_is_not_flagged(rational_chef):
+    cfg, ts = rational_chef
+    game = ts.game
+    ag = build_agents(cfg, beta=2.0, game=game)
+    res = simulate(ag, steps=60, seeds=[0, 1, 2])
+    ts2 = TraceSet(traces_from_result(res, game=game, model=cfg.name, robot=ag.robot,
+                                      tracker=ag.tracker), game)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RationalityUnidentifiedWarning)
+        fit = fit_beta(ts2, cfg, method="grid", grid_size=41)
+    assert not fit.all_optimal and fit.diagnostics["optimal_fraction"] < 0.9
+
+
+def test_cli_nuts_writes_rhat_and_ess(tiny, tmp_path):
+    cfg, ts = tiny
+    model_file = tmp_path / "tiny.toml"
+    model_file.write_text(cfg.to_toml())
+    tr_file = write_traces(tmp_path / "tiny.jsonl", ts)
+    rc = main(["fit-beta", str(tr_file), "--model", str(model_file), "--method", "nuts",
+               "--num-warmup", "60", "--num-samples", "60", "--num-chains", "2",
+               "--num-particles", "20", "--out", str(tmp_path / "fit"), "--no-progress"])
+    assert rc == 0
+    out = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    assert out["method"] == "nuts" and out["diagnostics"]["num_chains"] == 2
+    assert math.isfinite(out["diagnostics"]["r_hat"]) and out["diagnostics"]["ess_bulk"] > 0
