@@ -12,7 +12,7 @@ The pieces compose as torch/Pyro modules:
 
 from .baselines import build_ecirl, build_ecirl_r, build_odec_airl
 from .config import ModelConfig, load_model
-from .envs import CIRLParallelEnv, make_chefworld, make_game, make_gridworld
+from .envs import CIRLParallelEnv, make_chefworld, make_game, make_gridworld, make_maze
 from .errors import (
     FitError,
     GameValidationError,
@@ -67,6 +67,7 @@ __all__ = [
     "make_chefworld",
     "make_game",
     "make_gridworld",
+    "make_maze",
     "run_interaction",
     "simulate",
     "value_iteration",

@@ -24,10 +24,15 @@ A model file has the sections below; every key is optional except ``game.env``::
     [run]
     steps = 200
 
+A maze (:func:`~pfhdp_torch.envs.make_maze`, docs/datasets.md) is ``env = "maze-v0"``
+with ``layout = ["#####", "#S.G#", "#####"]`` and optional ``step_cost``, ``goal_reward``,
+``slip``, ``allow_stay``, ``gamma``, ``goals``/``starts`` (``[[row, col], …]``).
+
 With ``env = "tensors"`` the ``[game]`` section holds the tensors of
-:meth:`CIRLGame.from_tensors` as nested arrays (``reward``, ``next_state`` or
-``transition``, optional ``terminal``, ``initial``, ``prior``, ``theta_features``,
-``gamma``), validated the same way as a game built in code.
+:meth:`CIRLGame.from_tensors` as nested arrays (``reward``, ``next_state`` (with
+``next_prob`` for the sparse stochastic form) or ``transition``, optional ``terminal``,
+``initial``, ``prior``, ``theta_features``, ``gamma``), validated the same way as a game
+built in code.
 """
 
 from __future__ import annotations
@@ -146,7 +151,7 @@ def _toml_value(v) -> str:
 def _tensor_params(params: dict) -> dict:
     out = {}
     for k, v in params.items():
-        if k in ("reward", "transition", "initial", "prior", "theta_features"):
+        if k in ("reward", "transition", "next_prob", "initial", "prior", "theta_features"):
             out[k] = torch.tensor(v, dtype=torch.get_default_dtype())
         elif k == "next_state":
             out[k] = torch.tensor(v, dtype=torch.long)

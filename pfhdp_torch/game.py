@@ -60,6 +60,20 @@ def _check_distribution(name: str, p: torch.Tensor, dims: tuple[str, ...], over:
         )
 
 
+def _check_successors(ns: torch.Tensor, S: int) -> None:
+    """Successor indices: an integer tensor with entries in [0, S)."""
+    if ns.is_floating_point() or ns.is_complex() or ns.dtype == torch.bool:
+        raise GameValidationError(f"next_state must be an integer tensor, but has dtype {ns.dtype}")
+    out = (ns < 0) | (ns >= S)
+    if out.any():
+        idx = tuple(int(i) for i in out.nonzero()[0])
+        dims = ("state", "action_h", "action_r", "k")[: ns.dim()]
+        raise GameValidationError(
+            f"next_state[{_fmt_index(dims, idx)}] = {int(ns[idx])} is not a state index in "
+            f"[0, {S})"
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class CIRLGame:
     """A finite CIRL game built from tensors and validated at construction.
@@ -102,6 +116,7 @@ class CIRLGame:
         reward: torch.Tensor,
         transition: torch.Tensor | None = None,
         next_state: torch.Tensor | None = None,
+        next_prob: torch.Tensor | None = None,
         terminal: torch.Tensor | None = None,
         initial: torch.Tensor | None = None,
         prior: torch.Tensor | None = None,
@@ -117,7 +132,11 @@ class CIRLGame:
             reward: r, ``[state, action_h, action_r, theta]``.
             transition: dense T(s' | s, a_H, a_R), ``[state, action_h, action_r, state_next]``.
             next_state: deterministic successor table ``[state, action_h, action_r]``
-                (long). Exactly one of ``transition`` / ``next_state`` must be given.
+                (long), or with ``next_prob`` the sparse successor form
+                ``[state, action_h, action_r, k]`` (memory O(S·A_H·A_R·K), never O(S²)).
+                Exactly one of ``transition`` / ``next_state`` must be given.
+            next_prob: ``[state, action_h, action_r, k]`` probabilities of ``next_state``'s
+                successors (rows sum to 1; a successor may repeat, its probabilities add).
             terminal: ``[state]`` bool mask of absorbing zero-reward states.
             initial: P0 ``[state]``; defaults to state 0 with probability 1.
             prior: ``[theta]``; defaults to uniform.
@@ -138,26 +157,38 @@ class CIRLGame:
         S, AH, AR, TH = reward.shape
         if (transition is None) == (next_state is None):
             raise GameValidationError("give exactly one of transition= or next_state=")
+        if next_prob is not None and next_state is None:
+            raise GameValidationError("next_prob= needs next_state= (the sparse form)")
         if next_state is not None:
             ns = torch.as_tensor(next_state)
             if ns.is_floating_point() or ns.dtype == torch.bool:
                 raise GameValidationError(
                     f"next_state must be an integer tensor, but has dtype {ns.dtype}"
                 )
-            if tuple(ns.shape) != (S, AH, AR):
-                raise GameValidationError(
-                    f"next_state must have shape [state, action_h, action_r] = {(S, AH, AR)}, "
-                    f"but has shape {tuple(ns.shape)}"
-                )
-            out = (ns < 0) | (ns >= S)
-            if out.any():
-                idx = tuple(int(i) for i in out.nonzero()[0])
-                raise GameValidationError(
-                    f"next_state[{_fmt_index(('state', 'action_h', 'action_r'), idx)}] = "
-                    f"{int(ns[idx])} is not a state index in [0, {S})"
-                )
-            nxt = ns.long().unsqueeze(-1)
-            prob = torch.ones(S, AH, AR, 1, dtype=dtype)
+            if next_prob is None:
+                if tuple(ns.shape) != (S, AH, AR):
+                    raise GameValidationError(
+                        "next_state must have shape [state, action_h, action_r] = "
+                        f"{(S, AH, AR)}, but has shape {tuple(ns.shape)} (a sparse "
+                        "[state, action_h, action_r, k] table needs next_prob=)"
+                    )
+                ns = ns.unsqueeze(-1)
+                prob = torch.ones(S, AH, AR, 1, dtype=dtype)
+            else:
+                prob = torch.as_tensor(next_prob).to(dtype)
+                if ns.dim() != 4 or tuple(ns.shape[:3]) != (S, AH, AR):
+                    raise GameValidationError(
+                        "with next_prob, next_state must have shape [state, action_h, "
+                        f"action_r, k] with leading {(S, AH, AR)}, but has shape "
+                        f"{tuple(ns.shape)}"
+                    )
+                if prob.shape != ns.shape:
+                    raise GameValidationError(
+                        f"next_prob must have the shape of next_state {tuple(ns.shape)}, "
+                        f"but has shape {tuple(prob.shape)}"
+                    )
+            _check_successors(ns, S)
+            nxt = ns.long()
         else:
             T = torch.as_tensor(transition).to(dtype)
             if tuple(T.shape) != (S, AH, AR, S):
@@ -211,6 +242,9 @@ class CIRLGame:
                 f"with leading {(S, AH, AR)}, got {tuple(self.next_state.shape)} and "
                 f"{tuple(self.next_prob.shape)}"
             )
+        _check_successors(self.next_state, S)
+        if self.next_state.dtype != torch.long:
+            object.__setattr__(self, "next_state", self.next_state.long())
         _check_distribution("next_prob", self.next_prob, ("s", "a_h", "a_r"), "k")
         term = self.terminal
         if term.dtype != torch.bool:
@@ -276,9 +310,33 @@ class CIRLGame:
     def is_deterministic(self) -> bool:
         return self.next_state.shape[-1] == 1
 
+    def transition_prob(
+        self, state: torch.Tensor, action_h: torch.Tensor, action_r: torch.Tensor,
+        state_next: torch.Tensor,
+    ) -> torch.Tensor:
+        """T(s' | s, a_H, a_R) at a batch of quadruples, from the sparse form.
+
+        Args:
+            state, action_h, action_r, state_next: ``[*batch]`` long (in range).
+        Returns:
+            ``[*batch]`` probabilities (repeated successors add up).
+        """
+        nxt = self.next_state[state, action_h, action_r]  # [*batch, k]
+        prob = self.next_prob[state, action_h, action_r]  # [*batch, k]
+        return (prob * (nxt == state_next.unsqueeze(-1))).sum(-1)
+
+    def successors(self, state: int, action_h: int, action_r: int) -> list[int]:
+        """The states reachable with positive probability from one (s, a_H, a_R), sorted."""
+        nxt = self.next_state[state, action_h, action_r]
+        prob = self.next_prob[state, action_h, action_r]
+        return sorted(set(nxt[prob > 0].tolist()))
+
     @property
     def transition(self) -> torch.Tensor:
-        """Dense T(s' | s, a_H, a_R), ``[state, action_h, action_r, state_next]``."""
+        """Dense T(s' | s, a_H, a_R), ``[state, action_h, action_r, state_next]``.
+
+        O(S² · A_H · A_R) memory: for small games and tests only; the library itself
+        works on the sparse form (:meth:`transition_prob`, :meth:`successors`)."""
         S, AH, AR, _ = self.reward.shape
         T = torch.zeros(S, AH, AR, S, dtype=self.dtype)
         return T.scatter_add_(-1, self.next_state, self.next_prob)

@@ -1,8 +1,9 @@
 """The paper's environments (paper, "Experiments → Environments"; docs/model.md §3).
 
-ChefWorld and GridWorld as :class:`~pfhdp_torch.game.CIRLGame` tensors for the
-planners, built by versioned ids through :func:`make_game`, and any game as a
-PettingZoo ``ParallelEnv`` through :class:`CIRLParallelEnv`.
+ChefWorld, GridWorld and mazes built from a layout (:func:`make_maze`) as
+:class:`~pfhdp_torch.game.CIRLGame` tensors for the planners, built by versioned ids
+through :func:`make_game`, and any game as a PettingZoo ``ParallelEnv`` through
+:class:`CIRLParallelEnv`.
 """
 
 from __future__ import annotations
@@ -13,13 +14,16 @@ from collections.abc import Callable
 from ..game import CIRLGame
 from .chefworld import make_chefworld
 from .gridworld import make_gridworld
+from .maze import make_maze
 from .pettingzoo_env import CIRLParallelEnv
 
-__all__ = ["ENV_IDS", "CIRLParallelEnv", "make_chefworld", "make_game", "make_gridworld"]
+__all__ = ["ENV_IDS", "CIRLParallelEnv", "make_chefworld", "make_game", "make_gridworld",
+           "make_maze"]
 
 _REGISTRY: dict[str, Callable[..., CIRLGame]] = {
     "chefworld-v0": make_chefworld,
     "gridworld-v0": make_gridworld,
+    "maze-v0": make_maze,
 }
 
 #: The registered environment ids, in registration order.
@@ -30,9 +34,10 @@ def make_game(env_id: str, **params) -> CIRLGame:
     """Build a registered environment by id.
 
     Args:
-        env_id: one of :data:`ENV_IDS` (``"chefworld-v0"``, ``"gridworld-v0"``).
-        **params: keyword parameters of its builder (:func:`make_chefworld` or
-            :func:`make_gridworld`).
+        env_id: one of :data:`ENV_IDS` (``"chefworld-v0"``, ``"gridworld-v0"``,
+            ``"maze-v0"``).
+        **params: keyword parameters of its builder (:func:`make_chefworld`,
+            :func:`make_gridworld` or :func:`make_maze`).
 
     Raises:
         ValueError: an unknown id (the message lists the known ones) or a keyword the

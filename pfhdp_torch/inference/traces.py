@@ -24,16 +24,18 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 
-from ..errors import TraceFileError
+from ..errors import FitError, TraceFileError
 from ..game import CIRLGame
 from ..tracker import BeliefTracker
 
 __all__ = [
     "ROBOT_KEYS",
     "TRACKER_KEYS",
+    "PackedTraces",
     "Trace",
     "TraceSet",
     "read_traces",
@@ -88,19 +90,67 @@ class Trace:
         return int(self.states.shape[0])
 
 
-@dataclass(eq=False)
-class TraceSet:
-    """A validated collection of traces of one game.
+class PackedTraces(NamedTuple):
+    """The moves of a :class:`TraceSet` packed end to end (ragged, no padding).
 
     Attributes:
-        traces: the traces, in file order.
-        game: the game they were validated against.
-        source: the file they came from (if any).
+        states, actions_r, actions_h: ``[move]`` long.
+        trace: the trace of each move, ``[move]`` long (index into the set).
+        step: t of each move within its trace, ``[move]`` long.
+        offsets: ``[trace + 1]``: trace i's moves are ``offsets[i]:offsets[i + 1]``.
+        game: the game of each trace, ``[trace]`` long (index into ``TraceSet.games``).
     """
 
-    traces: list[Trace]
-    game: CIRLGame
-    source: str | None = None
+    states: torch.Tensor
+    actions_r: torch.Tensor
+    actions_h: torch.Tensor
+    trace: torch.Tensor
+    step: torch.Tensor
+    offsets: torch.Tensor
+    game: torch.Tensor
+
+
+class TraceSet:
+    """A validated collection of traces, of one game or of several.
+
+    Args:
+        traces: the traces, in file order.
+        game: the one game they were validated against, or
+        games: ``{name: game}`` for a set that spans several games; trace i is on
+            ``games[game_keys[i]]``.
+        game_keys: the game of each trace (default: each trace's ``model``; with one
+            ``game``, its key for every trace).
+        source: the file(s) they came from (if any).
+
+    Attributes:
+        traces, games, game_keys, source; :attr:`game` is the game of a one-game set.
+    """
+
+    def __init__(self, traces: Sequence[Trace], game: CIRLGame | None = None, source=None, *,
+                 games: dict[str, CIRLGame] | None = None,
+                 game_keys: Sequence[str] | None = None):
+        self.traces = list(traces)
+        if (game is None) == (games is None):
+            raise ValueError("give exactly one of game= and games=")
+        if game is not None:
+            key = game_keys[0] if game_keys else (self.traces[0].model if self.traces and
+                                                  self.traces[0].model else game.name)
+            games = {key: game}
+            game_keys = [key] * len(self.traces)
+        elif game_keys is None:
+            game_keys = [t.model for t in self.traces]
+        game_keys = list(game_keys)
+        if len(game_keys) != len(self.traces):
+            raise ValueError(f"game_keys has {len(game_keys)} entries for "
+                             f"{len(self.traces)} traces")
+        missing = sorted({str(k) for k in game_keys if k not in games})
+        if missing:
+            raise ValueError(f"traces name games {missing} that are not in games= "
+                             f"({sorted(games)})")
+        used = set(game_keys)
+        self.games = {k: g for k, g in games.items() if k in used} if used else dict(games)
+        self.game_keys = game_keys
+        self.source = source
 
     def __len__(self) -> int:
         return len(self.traces)
@@ -111,6 +161,19 @@ class TraceSet:
     def __getitem__(self, i) -> Trace:
         return self.traces[i]
 
+    def __repr__(self) -> str:
+        return (f"TraceSet({len(self)} traces, {self.num_moves} moves, "
+                f"games={list(self.games)})")
+
+    @property
+    def game(self) -> CIRLGame:
+        """The game of a one-game set (a set over several games has no single game)."""
+        if len(self.games) != 1:
+            names = ", ".join(list(self.games)[:5]) + (", …" if len(self.games) > 5 else "")
+            raise FitError(f"these traces span {len(self.games)} games ({names}); "
+                           "use traces.by_game(), or a fit that takes several games")
+        return next(iter(self.games.values()))
+
     @property
     def ids(self) -> list[str]:
         return [t.trace_id for t in self.traces]
@@ -120,9 +183,52 @@ class TraceSet:
         """Steps per trace, ``[trace]``."""
         return torch.tensor([t.num_steps for t in self.traces], dtype=torch.long)
 
+    @property
+    def num_moves(self) -> int:
+        return sum(t.num_steps for t in self.traces)
+
+    @property
+    def game_index(self) -> torch.Tensor:
+        """The game of each trace as an index into ``list(games)``, ``[trace]`` long."""
+        pos = {k: i for i, k in enumerate(self.games)}
+        return torch.tensor([pos[k] for k in self.game_keys], dtype=torch.long)
+
+    def subset(self, index: Sequence[int]) -> TraceSet:
+        """The traces at ``index`` (same games)."""
+        index = list(index)
+        keys = [self.game_keys[i] for i in index]
+        return TraceSet([self.traces[i] for i in index], games=self.games, game_keys=keys,
+                        source=self.source)
+
+    def by_game(self) -> dict[str, TraceSet]:
+        """One single-game :class:`TraceSet` per game, ``{name: traces}``."""
+        groups: dict[str, list[int]] = {}
+        for i, k in enumerate(self.game_keys):
+            groups.setdefault(k, []).append(i)
+        return {k: self.subset(idx) for k, idx in groups.items()}
+
+    def packed(self) -> PackedTraces:
+        """Every move end to end, with index tensors (cost and memory linear in the number
+        of moves; see :class:`PackedTraces`)."""
+        lengths = self.lengths
+        offsets = torch.zeros(len(self) + 1, dtype=torch.long)
+        torch.cumsum(lengths, 0, out=offsets[1:])
+
+        def cat(xs):
+            return torch.cat(xs) if xs else torch.zeros(0, dtype=torch.long)
+
+        trace = torch.repeat_interleave(torch.arange(len(self)), lengths)
+        step = torch.arange(int(offsets[-1])) - offsets[:-1].repeat_interleave(lengths)
+        return PackedTraces(
+            states=cat([t.states for t in self.traces]),
+            actions_r=cat([t.actions_r for t in self.traces]),
+            actions_h=cat([t.actions_h for t in self.traces]),
+            trace=trace, step=step, offsets=offsets, game=self.game_index)
+
     def padded(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(states, actions_r, actions_h, mask)``, each ``[trace, time]``; steps past a
-        trace's end repeat its last row and have ``mask = False``."""
+        trace's end repeat its last row and have ``mask = False``. (The tracker needs this
+        layout; the exact likelihood uses :meth:`packed`.)"""
         n, T = len(self.traces), int(self.lengths.max())
         out = [torch.zeros(n, T, dtype=torch.long) for _ in range(3)]
         mask = torch.zeros(n, T, dtype=torch.bool)
@@ -142,19 +248,17 @@ class TraceSet:
     def persons(self) -> tuple[list[str], torch.Tensor]:
         """(person names in first-seen order, person index per trace ``[trace]``); a trace
         without a person counts as its own person."""
-        names: list[str] = []
+        pos: dict[str, int] = {}
         idx = []
         for t in self.traces:
             p = t.person if t.person is not None else f"trace:{t.trace_id}"
-            if p not in names:
-                names.append(p)
-            idx.append(names.index(p))
-        return names, torch.tensor(idx, dtype=torch.long)
+            idx.append(pos.setdefault(p, len(pos)))
+        return list(pos), torch.tensor(idx, dtype=torch.long)
 
 
 # =================================================================== reading
 class _Problems:
-    """Collects (line, field, message) and raises them together."""
+    """Collects (line, field, message) of one file; :func:`_raise_problems` reports them."""
 
     def __init__(self, path: str):
         self.path = path
@@ -166,18 +270,30 @@ class _Problems:
     def __bool__(self) -> bool:
         return bool(self.items)
 
+    def lines(self) -> list[str]:
+        items = sorted(self.items, key=lambda x: -1 if x[0] is None else x[0])  # stable
+        return [f"{self.path}:{line}: {fld}: {msg}" if line is not None
+                else f"{self.path}: {fld}: {msg}" for line, fld, msg in items]
+
     def raise_if_any(self) -> None:
-        if not self.items:
-            return
-        n = len(self.items)
-        shown = [f"{self.path}:{line}: {fld}: {msg}" if line is not None
-                 else f"{self.path}: {fld}: {msg}" for line, fld, msg in self.items[:_MAX_PROBLEMS]]
-        more = f" (and {n - _MAX_PROBLEMS} more)" if n > _MAX_PROBLEMS else ""
-        head = f"{n} problem{'s' if n > 1 else ''} in trace file {self.path}{more}; nothing loaded:"
-        raise TraceFileError("\n".join([head, *shown]))
+        _raise_problems([self])
 
 
-@dataclass
+def _raise_problems(per_file: list[_Problems]) -> None:
+    """One :class:`TraceFileError` over the problems of every file (the first few shown)."""
+    bad = [p for p in per_file if p]
+    if not bad:
+        return
+    n = sum(len(p.items) for p in bad)
+    shown = [ln for p in bad for ln in p.lines()][:_MAX_PROBLEMS]
+    more = f" (and {n - _MAX_PROBLEMS} more)" if n > _MAX_PROBLEMS else ""
+    where = (f"trace file {bad[0].path}" if len(bad) == 1 else
+             f"{len(bad)} trace files ({', '.join(p.path for p in bad)})")
+    head = f"{n} problem{'s' if n > 1 else ''} in {where}{more}; nothing loaded:"
+    raise TraceFileError("\n".join([head, *shown]))
+
+
+@dataclass(slots=True)
 class _Row:
     line: int
     trace: str
@@ -446,134 +562,187 @@ def _read_csv(text: str, problems: _Problems):
     return rows, metas
 
 
-def _validate(rows: list[_Row], metas: dict, game: CIRLGame, problems: _Problems,
-              model_name: str | None) -> list[Trace]:
+def _check_meta(tid: str, meta: _Meta, TH: int | None, problems: _Problems,
+                model_name: str | None):
+    """Per-trace metadata checks; returns θ̂ (``None`` if absent or out of range)."""
+    vals = meta.values
+    theta = vals.get("theta")
+    if theta is not None and TH is not None and not 0 <= theta < TH:
+        problems.add(meta.lines["theta"], "theta",
+                     f"theta = {theta} is not a preference of the game (0..{TH - 1})")
+        theta = None
+    model = vals.get("model")
+    if model is not None and model_name is not None and model != model_name:
+        problems.add(meta.lines["model"], "model",
+                     f"trace {tid!r} was recorded on model {model!r}, but the game given "
+                     f"is {model_name!r}")
+    hm = vals.get("robot.human_model")
+    if hm is not None and hm not in ("boltzmann", "rational"):
+        problems.add(meta.lines["robot.human_model"], "robot.human_model",
+                     f"must be 'boltzmann' or 'rational', got {hm!r}")
+    for key in ("robot.beta_r", "robot.soft_rationality", "tracker.num_particles"):
+        v = vals.get(key)
+        if v is not None and not v > 0:
+            problems.add(meta.lines[key], key, f"must be > 0, got {v}")
+    for key in ("robot.depth", "tracker.kappa", "tracker.prior_concentration"):
+        v = vals.get(key)
+        if v is not None and v < 0:
+            problems.add(meta.lines[key], key, f"must be ≥ 0, got {v}")
+    return theta
+
+
+def _validate_rows(rows: list[_Row], groups: list[list[int]], thetas: list[int | None],
+                   game: CIRLGame, problems: _Problems) -> None:
+    """Check the steps of the traces ``groups`` (row indices, in file order) against one
+    game, vectorised over rows (no dense transition: T is read from the sparse form).
+
+    Each problem is reported at its row's line with the same field and message as a
+    row-by-row check would give (docs/traces.md, "Validation").
+    """
     S, AH, AR, TH = game.num_states, game.num_actions_h, game.num_actions_r, game.num_thetas
-    by_trace: dict[str, list[_Row]] = {}
-    for r in rows:
-        by_trace.setdefault(r.trace, []).append(r)
+    order = [i for g in groups for i in g]
+    n = len(order)
+    lengths = torch.tensor([len(g) for g in groups], dtype=torch.long)
+    tix = torch.repeat_interleave(torch.arange(len(groups)), lengths)  # trace of each row
+    first = torch.zeros(n, dtype=torch.bool)
+    starts = torch.cumsum(lengths, 0) - lengths
+    first[starts] = True
+    cols = torch.tensor([(r.state, r.action_h, r.action_r, r.step) for r in map(
+        rows.__getitem__, order)], dtype=torch.long).view(n, 4)
+    st, ah, ar, step = cols.unbind(-1)
+    ok_s, ok_h, ok_r = (st >= 0) & (st < S), (ah >= 0) & (ah < AH), (ar >= 0) & (ar < AR)
+    prev = torch.roll(torch.arange(n), 1)  # row before (meaningful where not first)
+    expected = torch.where(first, 0, step[prev] + 1)
+    bad_step = step != expected
+    in_range = ok_s & ok_h & ok_r
+    bad_p0 = first & ok_s & (game.initial[st.clamp(0, S - 1)] <= 0)
+    follow = ~first & in_range & in_range[prev] & ~bad_step
+    fi = follow.nonzero().flatten()
+    bad_t = torch.zeros(n, dtype=torch.bool)
+    if len(fi):
+        pi = prev[fi]
+        bad_t[fi] = game.transition_prob(st[pi], ah[pi], ar[pi], st[fi]) <= 0
+    th = torch.tensor([-1 if t is None else t for t in thetas], dtype=torch.long)[tix]
+    bad_rw = torch.zeros(n, dtype=torch.bool)
+    has_rw = torch.tensor([rows[i].reward is not None for i in order], dtype=torch.bool)
+    ci = (has_rw & (th >= 0) & in_range).nonzero().flatten()
+    if len(ci):
+        ci = ci[~game.terminal[st[ci]]]
+        want = game.reward[st[ci], ah[ci], ar[ci], th[ci]].double()
+        got = torch.tensor([rows[order[i]].reward for i in ci.tolist()], dtype=torch.float64)
+        bad_rw[ci] = (want - got).abs() > 1e-6 * want.abs().clamp_min(1.0)
+    bad_b = torch.zeros(n, dtype=torch.bool)
+    for j, i in enumerate(order):
+        b = rows[i].belief_r
+        if b is not None and (len(b) != TH or min(b) < 0 or abs(sum(b) - 1) > 1e-4):
+            bad_b[j] = True
+    bad = ~in_range | bad_step | bad_p0 | bad_t | bad_rw | bad_b
+    for j in bad.nonzero().flatten().tolist():
+        r = rows[order[j]]
+        if not ok_s[j]:
+            problems.add(r.line, "state", f"state = {r.state} is not a state of the game "
+                         f"(0..{S - 1})")
+        if not ok_h[j]:
+            problems.add(r.line, "action_h", f"action_h = {r.action_h} is not an action "
+                         f"of the human (0..{AH - 1})")
+        if not ok_r[j]:
+            problems.add(r.line, "action_r", f"action_r = {r.action_r} is not an action "
+                         f"of the robot (0..{AR - 1})")
+        if bad_step[j]:
+            if first[j]:
+                what = "the first step of a trace must be 0"
+            else:
+                p = rows[order[j - 1]]
+                what = f"the previous step of trace {r.trace!r} (line {p.line}) was {p.step}"
+            problems.add(r.line, "step", f"step = {r.step}, expected {int(expected[j])}: "
+                         f"{what} (steps must be 0, 1, 2, … without gaps, in order)")
+        if bad_b[j]:
+            b = r.belief_r
+            if len(b) != TH:
+                problems.add(r.line, "belief_r", f"has {len(b)} entries, the game has "
+                             f"{TH} preferences")
+            else:
+                problems.add(r.line, "belief_r", f"must be a distribution (entries ≥ 0 "
+                             f"summing to 1), got {b}")
+        if bad_p0[j]:
+            problems.add(r.line, "state", f"state = {r.state} cannot start a trace: the "
+                         "game's initial distribution P0 gives it probability 0")
+        if bad_t[j]:
+            p = rows[order[j - 1]]
+            succ = game.successors(p.state, p.action_h, p.action_r)
+            problems.add(r.line, "state", f"state = {r.state} cannot follow state "
+                         f"{p.state} with action_h = {p.action_h}, action_r = "
+                         f"{p.action_r} (line {p.line}) under T; possible next "
+                         f"states: {succ}")
+        if bad_rw[j]:
+            t = int(th[j])
+            want = float(game.reward[r.state, r.action_h, r.action_r, t])
+            problems.add(r.line, "reward", f"reward = {r.reward:g} but the game gives "
+                         f"r(s={r.state}, a_H={r.action_h}, a_R={r.action_r}; "
+                         f"θ={t}) = {want:g}")
+
+
+def _build_trace(tid: str, trs: list[_Row], meta: _Meta, theta, game: CIRLGame) -> Trace:
+    vals = meta.values
+    robot = {k.split(".", 1)[1]: v for k, v in vals.items() if k.startswith("robot.")}
+    tracker = {k.split(".", 1)[1]: v for k, v in vals.items() if k.startswith("tracker.")}
+    extra = dict(vals.get("__extra__", {}))
+    if "seed" in vals:
+        extra["seed"] = vals["seed"]
+    rewards = (torch.tensor([r.reward for r in trs], dtype=game.dtype)
+               if all(r.reward is not None for r in trs) else None)
+    beliefs = (torch.tensor([r.belief_r for r in trs], dtype=game.dtype)
+               if all(r.belief_r is not None for r in trs) else None)
+    cols = torch.tensor([(r.state, r.action_r, r.action_h) for r in trs],
+                        dtype=torch.long).view(-1, 3).T.contiguous()
+    return Trace(
+        trace_id=tid, states=cols[0], actions_r=cols[1], actions_h=cols[2],
+        rewards=rewards, belief_r=beliefs, theta=theta, person=vals.get("person"),
+        model=vals.get("model"), robot=robot, tracker=tracker, meta=extra,
+    )
+
+
+def _validate(rows: list[_Row], metas: dict, resolve, problems: _Problems,
+              model_name: str | None) -> list[tuple[Trace, str]]:
+    """Validate one file's rows; ``resolve(model, line)`` gives ``(key, game)`` for a
+    trace's model name (``None`` when a problem was reported). Returns (trace, game key)
+    pairs in first-seen order."""
+    by_trace: dict[str, list[int]] = {}
+    for i, r in enumerate(rows):
+        by_trace.setdefault(r.trace, []).append(i)
     for tid, m in metas.items():
         if tid not in by_trace:
             problems.add(m.line, "trace", f"trace {tid!r} has metadata but no steps")
-    tp = game.transition  # [S, AH, AR, S']
-    traces = []
-    for tid, trs in by_trace.items():
+    # traces grouped by game
+    per_game: dict[str, tuple[CIRLGame, list[str]]] = {}
+    thetas: dict[str, int | None] = {}
+    for tid, idx in by_trace.items():
         meta = metas.get(tid, _Meta())
-        vals = meta.values
-        theta = vals.get("theta")
-        if theta is not None and not 0 <= theta < TH:
-            problems.add(meta.lines["theta"], "theta",
-                         f"theta = {theta} is not a preference of the game (0..{TH - 1})")
-            theta = None
-        model = vals.get("model")
-        if model is not None and model_name is not None and model != model_name:
-            problems.add(meta.lines["model"], "model",
-                         f"trace {tid!r} was recorded on model {model!r}, but the game given "
-                         f"is {model_name!r}")
-        hm = vals.get("robot.human_model")
-        if hm is not None and hm not in ("boltzmann", "rational"):
-            problems.add(meta.lines["robot.human_model"], "robot.human_model",
-                         f"must be 'boltzmann' or 'rational', got {hm!r}")
-        for key in ("robot.beta_r", "robot.soft_rationality", "tracker.num_particles"):
-            v = vals.get(key)
-            if v is not None and not v > 0:
-                problems.add(meta.lines[key], key, f"must be > 0, got {v}")
-        for key in ("robot.depth", "tracker.kappa", "tracker.prior_concentration"):
-            v = vals.get(key)
-            if v is not None and v < 0:
-                problems.add(meta.lines[key], key, f"must be ≥ 0, got {v}")
-        prev, prev_in_range = None, False
-        good = True
-        for r in trs:
-            if not 0 <= r.state < S:
-                problems.add(r.line, "state", f"state = {r.state} is not a state of the game "
-                             f"(0..{S - 1})")
-                good = False
-            if not 0 <= r.action_h < AH:
-                problems.add(r.line, "action_h", f"action_h = {r.action_h} is not an action "
-                             f"of the human (0..{AH - 1})")
-                good = False
-            if not 0 <= r.action_r < AR:
-                problems.add(r.line, "action_r", f"action_r = {r.action_r} is not an action "
-                             f"of the robot (0..{AR - 1})")
-                good = False
-            expected = 0 if prev is None else prev.step + 1
-            if r.step != expected:
-                what = ("the first step of a trace must be 0" if prev is None else
-                        f"the previous step of trace {tid!r} (line {prev.line}) was {prev.step}")
-                problems.add(r.line, "step", f"step = {r.step}, expected {expected}: {what} "
-                             "(steps must be 0, 1, 2, … without gaps, in order)")
-                good = False
-            if r.belief_r is not None:
-                b = r.belief_r
-                if len(b) != TH:
-                    problems.add(r.line, "belief_r", f"has {len(b)} entries, the game has "
-                                 f"{TH} preferences")
-                    good = False
-                elif min(b) < 0 or abs(sum(b) - 1) > 1e-4:
-                    problems.add(r.line, "belief_r", f"must be a distribution (entries ≥ 0 "
-                                 f"summing to 1), got {b}")
-                    good = False
-            in_range = 0 <= r.state < S and 0 <= r.action_h < AH and 0 <= r.action_r < AR
-            if prev is None and 0 <= r.state < S and float(game.initial[r.state]) <= 0:
-                problems.add(r.line, "state", f"state = {r.state} cannot start a trace: the "
-                             "game's initial distribution P0 gives it probability 0")
-                good = False
-            if (prev is not None and in_range and prev_in_range
-                    and r.step == prev.step + 1
-                    and float(tp[prev.state, prev.action_h, prev.action_r, r.state]) <= 0):
-                succ = (tp[prev.state, prev.action_h, prev.action_r] > 0).nonzero().flatten()
-                problems.add(r.line, "state", f"state = {r.state} cannot follow state "
-                             f"{prev.state} with action_h = {prev.action_h}, action_r = "
-                             f"{prev.action_r} (line {prev.line}) under T; possible next "
-                             f"states: {succ.tolist()}")
-                good = False
-            if (theta is not None and r.reward is not None and in_range
-                    and not bool(game.terminal[r.state])):
-                want = float(game.reward[r.state, r.action_h, r.action_r, theta])
-                if abs(want - r.reward) > 1e-6 * max(1.0, abs(want)):
-                    problems.add(r.line, "reward", f"reward = {r.reward:g} but the game gives "
-                                 f"r(s={r.state}, a_H={r.action_h}, a_R={r.action_r}; "
-                                 f"θ={theta}) = {want:g}")
-                    good = False
-            prev, prev_in_range = r, in_range
-        if not good or problems:
+        model = meta.values.get("model")
+        line = meta.lines.get("model", rows[idx[0]].line)
+        got = resolve(model, line, tid)
+        if got is None:
+            thetas[tid] = _check_meta(tid, meta, None, problems, model_name)
             continue
-        robot = {k.split(".", 1)[1]: v for k, v in vals.items() if k.startswith("robot.")}
-        tracker = {k.split(".", 1)[1]: v for k, v in vals.items() if k.startswith("tracker.")}
-        extra = dict(vals.get("__extra__", {}))
-        if "seed" in vals:
-            extra["seed"] = vals["seed"]
-        rewards = (torch.tensor([r.reward for r in trs], dtype=game.dtype)
-                   if all(r.reward is not None for r in trs) else None)
-        beliefs = (torch.tensor([r.belief_r for r in trs], dtype=game.dtype)
-                   if all(r.belief_r is not None for r in trs) else None)
-        traces.append(Trace(
-            trace_id=tid,
-            states=torch.tensor([r.state for r in trs], dtype=torch.long),
-            actions_r=torch.tensor([r.action_r for r in trs], dtype=torch.long),
-            actions_h=torch.tensor([r.action_h for r in trs], dtype=torch.long),
-            rewards=rewards, belief_r=beliefs, theta=theta, person=vals.get("person"),
-            model=model, robot=robot, tracker=tracker, meta=extra,
-        ))
-    return traces
+        key, game = got
+        thetas[tid] = _check_meta(tid, meta, game.num_thetas, problems, model_name)
+        per_game.setdefault(key, (game, []))[1].append(tid)
+    for game, tids in per_game.values():
+        _validate_rows(rows, [by_trace[t] for t in tids], [thetas[t] for t in tids], game,
+                       problems)
+    if problems:
+        return []
+    out = []
+    key_of = {t: k for k, (_, tids) in per_game.items() for t in tids}
+    for tid, idx in by_trace.items():
+        key = key_of[tid]
+        out.append((_build_trace(tid, [rows[i] for i in idx], metas.get(tid, _Meta()),
+                                 thetas[tid], per_game[key][0]), key))
+    return out
 
 
-def read_traces(path: str | Path, game: CIRLGame, *, model_name: str | None = None,
-                format: str | None = None) -> TraceSet:
-    """Read and validate a trace file (JSON Lines or CSV, see ``docs/traces.md``).
-
-    Args:
-        path: the file (``.jsonl`` / ``.json`` → JSON Lines, ``.csv`` → CSV).
-        game: the game the traces must be consistent with.
-        model_name: the model the fit uses; a trace recorded on another model is an error.
-        format: ``"jsonl"`` or ``"csv"`` to override the suffix.
-    Raises:
-        TraceFileError: naming file, line and field of the first problems (nothing is
-            loaded then).
-    """
-    path = Path(path)
-    fmt = format or ("csv" if path.suffix.lower() == ".csv" else "jsonl")
+def _read_file(path: Path, fmt: str | None, problems: _Problems):
+    fmt = fmt or ("csv" if path.suffix.lower() == ".csv" else "jsonl")
     if fmt not in ("jsonl", "csv"):
         raise TraceFileError(f"{path}: format must be 'jsonl' or 'csv', got {fmt!r}")
     try:
@@ -582,13 +751,94 @@ def read_traces(path: str | Path, game: CIRLGame, *, model_name: str | None = No
         raise TraceFileError(f"trace file {str(path)!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise TraceFileError(f"{path}: cannot read: {exc}") from exc
-    problems = _Problems(str(path))
     rows, metas = (_read_csv if fmt == "csv" else _read_jsonl)(text, problems)
+    del text
     if not rows and not problems:
         problems.add(None, "-", "the file holds no steps")
-    traces = _validate(rows, metas, game, problems, model_name) if not problems else []
-    problems.raise_if_any()
-    return TraceSet(traces=traces, game=game, source=str(path))
+    return rows, metas
+
+
+def read_traces(path, game: CIRLGame | None = None, *, model_name: str | None = None,
+                models=None, format: str | None = None) -> TraceSet:
+    """Read and validate trace files (JSON Lines or CSV, see ``docs/traces.md``).
+
+    Args:
+        path: a file (``.jsonl`` / ``.json`` → JSON Lines, ``.csv`` → CSV) or a sequence
+            of files; their traces form one set (trace names must be unique across files).
+        game: the one game every trace must be consistent with; or
+        models: how each trace's ``model`` names its game, for a set that spans several
+            games: a mapping ``{name: CIRLGame}`` or a callable ``name → CIRLGame`` (an
+            exception it raises is reported at the trace's ``model`` field). Every trace
+            must then name its model.
+        model_name: the model the fit uses; a trace recorded on another model is an error.
+        format: ``"jsonl"`` or ``"csv"`` to override the suffix.
+    Returns:
+        a :class:`TraceSet` (``games`` keyed by model name when ``models`` is given).
+    Raises:
+        TraceFileError: naming file, line and field of the first problems in every file
+            (nothing is loaded then).
+    """
+    paths = [Path(path)] if isinstance(path, (str, os.PathLike)) else [Path(p) for p in path]
+    if not paths:
+        raise TraceFileError("no trace files given")
+    if (game is None) == (models is None):
+        raise ValueError("give exactly one of game= and models=")
+    cache: dict[str, tuple[str, CIRLGame] | Exception] = {}
+
+    def resolver(problems: _Problems):
+        def resolve(model, line, tid):
+            if game is not None:
+                return (model or model_name or game.name), game
+            if model is None:
+                problems.add(line, "model", f"trace {tid!r} names no model; with several "
+                             "games every trace needs one (its `model` field)")
+                return None
+            if model not in cache:
+                try:
+                    g = models(model) if callable(models) else models[model]
+                    cache[model] = (model, g)
+                except KeyError:
+                    cache[model] = KeyError(f"no model {model!r} among {sorted(models)[:10]}")
+                except (ValueError, OSError) as exc:
+                    cache[model] = exc
+            got = cache[model]
+            if isinstance(got, Exception):
+                problems.add(line, "model", f"cannot load model {model!r}: {got}")
+                return None
+            return got
+        return resolve
+
+    per_file, loaded, seen = [], [], {}
+    for p in paths:
+        problems = _Problems(str(p))
+        per_file.append(problems)
+        rows, metas = _read_file(p, format, problems)
+        if problems:
+            continue
+        for tid, m in metas.items():
+            if tid in seen and m.line is not None:
+                problems.add(m.line, "trace", f"trace {tid!r} is also in {seen[tid]}; trace "
+                             "names must be unique across the files of one set")
+        first_line: dict[str, int] = {}
+        for r in rows:
+            first_line.setdefault(r.trace, r.line)
+        for tid, line in first_line.items():
+            if tid in seen and tid not in metas:
+                problems.add(line, "trace", f"trace {tid!r} is also in {seen[tid]}; trace "
+                             "names must be unique across the files of one set")
+        for tid in first_line:
+            seen.setdefault(tid, str(p))
+        if problems:
+            continue
+        loaded.extend(_validate(rows, metas, resolver(problems), problems, model_name))
+        del rows, metas
+    _raise_problems(per_file)
+    source = str(paths[0]) if len(paths) == 1 else [str(p) for p in paths]
+    traces = [t for t, _ in loaded]
+    if game is not None:
+        return TraceSet(traces, game, source=source)
+    games = {k: cache[k][1] for k in dict.fromkeys(k for _, k in loaded)}
+    return TraceSet(traces, games=games, game_keys=[k for _, k in loaded], source=source)
 
 
 # =================================================================== writing
