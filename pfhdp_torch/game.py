@@ -172,6 +172,7 @@ class CIRLGame:
                         f"{(S, AH, AR)}, but has shape {tuple(ns.shape)} (a sparse "
                         "[state, action_h, action_r, k] table needs next_prob=)"
                     )
+                _check_successors(ns, S)
                 ns = ns.unsqueeze(-1)
                 prob = torch.ones(S, AH, AR, 1, dtype=dtype)
             else:
@@ -187,7 +188,7 @@ class CIRLGame:
                         f"next_prob must have the shape of next_state {tuple(ns.shape)}, "
                         f"but has shape {tuple(prob.shape)}"
                     )
-            _check_successors(ns, S)
+                _check_successors(ns, S)
             nxt = ns.long()
         else:
             T = torch.as_tensor(transition).to(dtype)

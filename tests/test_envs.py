@@ -388,7 +388,7 @@ def test_parallel_env_errors():
 
 
 def test_make_game_registry():
-    assert ENV_IDS == ("chefworld-v0", "gridworld-v0")
+    assert ENV_IDS == ("chefworld-v0", "gridworld-v0", "maze-v0")
     chef = make_game("chefworld-v0", num_recipes=6, num_ingredients=4)
     assert torch.equal(chef.reward, make_chefworld(num_recipes=6, num_ingredients=4).reward)
     grid = make_game("gridworld-v0", size=3, num_features=2)

@@ -719,7 +719,7 @@ def _validate(rows: list[_Row], metas: dict, resolve, problems: _Problems,
     for tid, idx in by_trace.items():
         meta = metas.get(tid, _Meta())
         model = meta.values.get("model")
-        line = meta.lines.get("model", rows[idx[0]].line)
+        line = meta.lines.get("model", meta.line or rows[idx[0]].line)
         got = resolve(model, line, tid)
         if got is None:
             thetas[tid] = _check_meta(tid, meta, None, problems, model_name)

@@ -1,0 +1,136 @@
+"""Trace sets over many files and games: each trace's model resolved by name, packing,
+sparse validation, and errors that name the file."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from pfhdp_torch import CIRLGame, FitError, GameValidationError, TraceFileError, make_maze
+from pfhdp_torch.inference import Trace, TraceSet, read_traces, write_traces
+
+A = make_maze(["#####", "#S.G#", "#####"], name="a")
+B = make_maze(["######", "#S...#", "#.##G#", "######"], name="b")
+GAMES = {"a": A, "b": B}
+
+
+def _trace(tid, model, states, actions, person=None):
+    n = len(states)
+    return Trace(tid, torch.tensor(states), torch.zeros(n, dtype=torch.long),
+                 torch.tensor(actions), model=model, person=person)
+
+
+def _files(tmp_path):
+    f1 = write_traces(tmp_path / "one.jsonl", [
+        _trace("a1", "a", [0, 1], [1, 1], "p"), _trace("b1", "b", [0, 1, 2], [1, 1, 1], "q")])
+    f2 = write_traces(tmp_path / "two.csv", [_trace("b2", "b", [0, 4], [3, 1], "p")])
+    return f1, f2
+
+
+def test_many_files_many_games(tmp_path):
+    ts = read_traces(_files(tmp_path), models=GAMES)
+    assert ts.ids == ["a1", "b1", "b2"] and ts.game_keys == ["a", "b", "b"]
+    assert list(ts.games) == ["a", "b"] and ts.games["b"] is B
+    assert ts.game_index.tolist() == [0, 1, 1]
+    with pytest.raises(FitError, match="span 2 games"):
+        ts.game  # noqa: B018
+    groups = ts.by_game()
+    assert groups["a"].game is A and groups["b"].ids == ["b1", "b2"]
+    pk = ts.packed()
+    assert pk.offsets.tolist() == [0, 2, 5, 7] and pk.trace.tolist() == [0, 0, 1, 1, 1, 2, 2]
+    assert pk.step.tolist() == [0, 1, 0, 1, 2, 0, 1]
+    assert pk.states.tolist() == [0, 1, 0, 1, 2, 0, 4]
+    assert pk.actions_h.tolist() == [1, 1, 1, 1, 1, 3, 1]
+    assert pk.game.tolist() == [0, 1, 1]
+    names, idx = ts.persons()
+    assert names == ["p", "q"] and idx.tolist() == [0, 1, 0]
+
+
+def test_models_by_callable_and_its_errors(tmp_path):
+    f1, f2 = _files(tmp_path)
+    calls = []
+
+    def resolve(name):
+        calls.append(name)
+        if name == "b":
+            raise GameValidationError("broken game")
+        return GAMES[name]
+
+    with pytest.raises(TraceFileError) as info:
+        read_traces([f1, f2], models=resolve)
+    msg = str(info.value)
+    assert "2 problems in 2 trace files" in msg
+    assert f"{f1}:1: model: cannot load model 'b': broken game" not in msg  # line of b1
+    assert "one.jsonl:4: model: cannot load model 'b': broken game" in msg
+    assert "two.csv:2: model: cannot load model 'b'" in msg
+    assert calls.count("b") == 1  # resolved once
+
+
+def test_unknown_model_and_missing_model(tmp_path):
+    f = write_traces(tmp_path / "t.jsonl", [_trace("x", "zzz", [0], [1]),
+                                            _trace("y", None, [0], [1])])
+    with pytest.raises(TraceFileError) as info:
+        read_traces(f, models=GAMES)
+    msg = str(info.value)
+    assert "t.jsonl:1: model: cannot load model 'zzz'" in msg
+    assert "t.jsonl:3: model: trace 'y' names no model" in msg
+
+
+def test_duplicate_trace_across_files_names_both(tmp_path):
+    f1 = write_traces(tmp_path / "one.jsonl", [_trace("t", "a", [0], [1])])
+    f2 = write_traces(tmp_path / "two.jsonl", [_trace("t", "a", [0], [1])])
+    with pytest.raises(TraceFileError, match=r"two.jsonl:1: trace: trace 't' is also in .*one"):
+        read_traces([f1, f2], models=GAMES)
+
+
+def test_bad_row_in_second_file_names_that_file_and_loads_nothing(tmp_path):
+    f1, f2 = _files(tmp_path)
+    text = f2.read_text().splitlines()
+    text[2] = text[2].replace("b2,1,4,", "b2,1,3,")  # state 3 cannot follow 0 with 'down'
+    f2.write_text("\n".join(text) + "\n")
+    with pytest.raises(TraceFileError) as info:
+        read_traces([f1, f2], models=GAMES)
+    msg = str(info.value)
+    assert msg.startswith("1 problem in trace file") and str(f2) in msg
+    assert "two.csv:3: state: state = 3 cannot follow state 0 with action_h = 3" in msg
+    assert "possible next states: [4]" in msg
+
+
+def test_slip_maze_transition_check_uses_the_sparse_successors(tmp_path):
+    g = make_maze(["#####", "#S.G#", "#####"], slip=0.25)
+    ok = write_traces(tmp_path / "ok.jsonl", [_trace("x", "g", [0, 0, 1], [1, 2, 1])])
+    assert read_traces(ok, g).lengths.tolist() == [3]  # 'up' slips right or stays
+    g0 = make_maze(["#####", "#S.G#", "#####"])
+    with pytest.raises(TraceFileError, match="possible next states: \\[0\\]"):
+        read_traces(ok, g0)
+
+
+def test_validation_builds_no_dense_transition(tmp_path, monkeypatch):
+    """A 2 000-state corridor: the dense T would be 2 000² × 2 cells; validation must not
+    touch CIRLGame.transition."""
+    n = 2000
+    g = make_maze(["#" * (n + 2), "#S" + "." * (n - 2) + "G#", "#" * (n + 2)])
+    monkeypatch.setattr(CIRLGame, "transition", property(lambda self: pytest.fail("dense T")))
+    tr = _trace("x", None, list(range(50)), [1] * 50)
+    path = write_traces(tmp_path / "c.jsonl", [tr])
+    assert read_traces(path, g).num_moves == 50
+
+
+def test_traceset_constructor_checks():
+    tr = _trace("x", "a", [0], [1])
+    with pytest.raises(ValueError, match="exactly one of game= and games="):
+        TraceSet([tr])
+    with pytest.raises(ValueError, match=r"name games \['c'\]"):
+        TraceSet([tr], games=GAMES, game_keys=["c"])
+    assert TraceSet([tr], A).game is A
+
+
+def test_jsonl_trace_record_rows_can_name_games(tmp_path):
+    p = tmp_path / "m.jsonl"
+    recs = [{"record": "trace", "trace": "u", "model": "b"},
+            {"record": "step", "trace": "u", "step": 0, "state": 0, "action_r": 0,
+             "action_h": 3}]
+    p.write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    assert read_traces(p, models=GAMES).game_keys == ["b"]
