@@ -1,0 +1,154 @@
+"""The exact, tracker-free likelihood (inference/exact.py): against a brute-force loop
+over moves, against the tracker-based BetaModel where both are exact, across several
+games at once, and its gradient against finite differences."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from pfhdp_torch import CIRLGame, FitError, make_maze, value_iteration
+from pfhdp_torch.inference import Trace, TraceSet
+from pfhdp_torch.inference.exact import ExactLikelihood, exact_path_applies, why_exact
+from pfhdp_torch.planning import BeliefSpacePlanner
+
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _float64():
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)
+
+
+
+
+def _random_game(seed, S=5, AH=3, AR=2, TH=2, K=2, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    ns = torch.randint(0, S, (S, AH, AR, K), generator=g)
+    p = torch.rand(S, AH, AR, K, generator=g, dtype=dtype)
+    p = p / p.sum(-1, keepdim=True)
+    r = torch.randn(S, AH, AR, TH, generator=g, dtype=dtype)
+    return CIRLGame.from_tensors(reward=r, next_state=ns, next_prob=p, gamma=0.8,
+                                 initial=torch.full((S,), 1.0 / S, dtype=dtype),
+                                 name=f"g{seed}")
+
+
+def _random_traces(game, n, T, seed, key, theta=None, person=None):
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for i in range(n):
+        s = [int(torch.randint(0, game.num_states, (1,), generator=g))]
+        ah = torch.randint(0, game.num_actions_h, (T,), generator=g)
+        ar = torch.randint(0, game.num_actions_r, (T,), generator=g)
+        for t in range(T - 1):
+            s.append(game.successors(s[-1], int(ah[t]), int(ar[t]))[0])
+        out.append(Trace(f"{key}-{i}", torch.tensor(s), ar, ah, model=key, theta=theta,
+                         person=person))
+    return out
+
+
+def _brute_table(game, depth, traces, beta):
+    """Σ_t log π(a_H | s, a_R, θ; β) per trace and θ by a Python loop over moves, with
+    Qᵈ from the planner at the point-mass-free prior belief (depth 0: Q* directly)."""
+    q0 = value_iteration(game)
+    planner = BeliefSpacePlanner(game, depth=depth) if depth else None
+    rows = []
+    for tr in traces:
+        acc = torch.zeros(game.num_thetas, dtype=torch.float64)
+        for t in range(tr.num_steps):
+            s, ah, ar = int(tr.states[t]), int(tr.actions_h[t]), int(tr.actions_r[t])
+            if depth == 0:
+                q = q0[s, :, ar, :]  # [AH, Θ]
+            else:
+                q = planner.evaluate(torch.tensor([s]), game.prior[None], beta).q[0, :, ar, :]
+            acc += (beta * q[ah] - torch.logsumexp(beta * q, 0)).double()
+        rows.append(acc)
+    return torch.stack(rows)
+
+
+def test_why_exact():
+    g = _random_game(0)
+    assert why_exact(g, 0) is not None and why_exact(g, 1) is None
+    assert exact_path_applies(make_maze(["#S.G#"]), 2)
+    assert not exact_path_applies({"x": g}, 1)
+    trs = TraceSet(_random_traces(g, 2, 3, 0, "g0"), g)
+    with pytest.raises(FitError, match="needs no tracker only when"):
+        ExactLikelihood(trs, depth=1)
+
+
+@pytest.mark.parametrize("depth", [0, 1, 2])
+def test_eq1_table_matches_brute_force_loop(depth):
+    # |A_R| = 1 so every depth is exact; |Θ| = 2 so θ columns matter
+    g = _random_game(1, AR=1 if depth else 2)
+    trs = _random_traces(g, 4, 5, 2, "g1")
+    lik = ExactLikelihood(TraceSet(trs, g), depth=depth)
+    for beta in (0.3, 2.0):
+        torch.testing.assert_close(lik.log_lik_table(beta), _brute_table(g, depth, trs, beta))
+
+
+def test_many_games_table_is_each_games_table():
+    ga = _random_game(2, AH=3, TH=2)
+    gb = _random_game(3, S=4, AH=2, TH=3)  # different |A_H| and |Θ|: padded columns
+    ta, tb = _random_traces(ga, 3, 4, 5, "a"), _random_traces(gb, 2, 6, 6, "b")
+    mixed = [ta[0], tb[0], ta[1], tb[1], ta[2]]
+    ts = TraceSet(mixed, games={"a": ga, "b": gb})
+    lik = ExactLikelihood(ts, depth=0)
+    tab = lik.log_lik_table(1.3)
+    ref_a = _brute_table(ga, 0, ta, 1.3)
+    ref_b = _brute_table(gb, 0, tb, 1.3)
+    torch.testing.assert_close(tab[[0, 2, 4], :2], ref_a)
+    torch.testing.assert_close(tab[[1, 3]], ref_b)
+    assert lik.log_prior[0, 2] == -math.inf and lik.valid_theta.sum() == 3 * 2 + 2 * 3
+    # marginal: θ summed under each game's own prior
+    marg = lik.log_marginal(tab)
+    torch.testing.assert_close(marg[1], torch.logsumexp(ref_b[0] + gb.prior.log(), 0))
+    torch.testing.assert_close(marg[0], torch.logsumexp(ref_a[0] + ga.prior.log(), 0))
+
+
+def test_per_trace_beta_and_gradient_against_finite_differences():
+    g = _random_game(4, AR=1)
+    trs = _random_traces(g, 3, 4, 7, "g4")
+    for depth in (0, 1):
+        lik = ExactLikelihood(TraceSet(trs, g), depth=depth)
+        beta = torch.tensor([0.5, 1.0, 2.0], requires_grad=True)
+        tab = lik.log_lik_table(beta)
+        for i, b in enumerate((0.5, 1.0, 2.0)):
+            torch.testing.assert_close(tab[i], lik.log_lik_table(b)[i])
+        f = lambda x: lik.log_marginal(lik.log_lik_table(x)).sum()  # noqa: E731
+        (grad,) = torch.autograd.grad(f(beta), beta)
+        h = 1e-5
+        for i in range(3):
+            e = torch.zeros(3)
+            e[i] = h
+            fd = (f(beta.detach() + e) - f(beta.detach() - e)) / (2 * h)
+            assert float(grad[i]) == pytest.approx(float(fd), rel=1e-5, abs=1e-8)
+
+
+def test_matches_the_tracker_model_on_a_maze():
+    """|Θ| = 1, depth 1: the tracker's belief is the point mass, so BetaModel (with its
+    tracker) and the tracker-free likelihood must agree exactly."""
+    from pfhdp_torch.inference.model import BetaModel, TrackerSettings
+    from pfhdp_torch.robot import BayesianRobot
+
+    g = make_maze(["######", "#S...#", "#.##G#", "######"], slip=0.1).to(torch.float64)
+    trs = _random_traces(g, 3, 6, 8, "m")
+    ts = TraceSet(trs, g)
+    planner = BeliefSpacePlanner(g, depth=1)
+    robot = BayesianRobot(planner, beta_r=1.0)
+    model = BetaModel(ts, planner, robot, tracker=TrackerSettings(num_particles=4, kappa=None))
+    lik = ExactLikelihood(ts, depth=1, planners={g.name: planner})
+    for beta in (0.4, 3.0):
+        torch.testing.assert_close(lik.log_lik_table(beta), model.log_lik_table(beta))
+
+
+def test_all_optimal():
+    g = make_maze(["#####", "#S.G#", "#####"])
+    opt = Trace("o", torch.tensor([0, 1]), torch.zeros(2, dtype=torch.long), torch.tensor([1, 1]))
+    bad = Trace("b", torch.tensor([0, 0]), torch.zeros(2, dtype=torch.long), torch.tensor([0, 1]))
+    for depth in (0, 1):
+        assert ExactLikelihood(TraceSet([opt], g), depth=depth).all_optimal(2.0)
+        assert not ExactLikelihood(TraceSet([opt, bad], g), depth=depth).all_optimal(2.0)
