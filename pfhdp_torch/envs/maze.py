@@ -36,7 +36,8 @@ import torch
 
 from ..game import CIRLGame
 
-__all__ = ["ACTION_NAMES", "ENV_ID", "make_maze", "parse_layout"]
+__all__ = ["ACTION_NAMES", "ENV_ID", "boltzmann_walks", "make_maze", "parse_layout",
+           "random_layout"]
 
 ENV_ID = "maze-v0"
 ACTION_NAMES = ("left", "right", "up", "down", "stay")
@@ -241,3 +242,87 @@ def make_maze(
             starts=torch.tensor(starts_l, dtype=torch.long).view(-1, 2),
         ),
     )
+
+
+def random_layout(rows: int, cols: int, *, seed: int = 0, wall_fraction: float = 0.25
+                  ) -> list[str]:
+    """A random maze layout (ASCII rows) for synthetic data: a walled border, interior
+    walls with probability ``wall_fraction``, one goal; free cells cut off from the goal
+    become walls, so every free cell can reach it.
+
+    Args:
+        rows, cols: the layout's size including the border (≥ 3).
+        seed: seed of the ``torch.Generator`` drawing walls and the goal.
+        wall_fraction: probability ∈ [0, 1) that an interior cell is a wall.
+    """
+    if rows < 3 or cols < 3:
+        raise ValueError(f"a layout needs at least 3×3 cells (border included), got "
+                         f"{rows}×{cols}")
+    if not 0 <= wall_fraction < 1:
+        raise ValueError(f"wall_fraction must lie in [0, 1), got {wall_fraction}")
+    g = torch.Generator().manual_seed(int(seed))
+    wall = torch.rand(rows, cols, generator=g) < wall_fraction
+    wall[0, :] = wall[-1, :] = True
+    wall[:, 0] = wall[:, -1] = True
+    free = (~wall).nonzero()
+    if len(free) < 2:
+        wall[1, 1] = wall[1, 2 if cols > 3 else 1] = False
+        free = (~wall).nonzero()
+    goal = tuple(free[int(torch.randint(len(free), (1,), generator=g))].tolist())
+    seen = {goal}
+    queue = deque([goal])
+    while queue:  # the goal's connected component (moves are reversible)
+        r, c = queue.popleft()
+        for dr, dc in ((0, -1), (0, 1), (-1, 0), (1, 0)):
+            q = (r + dr, c + dc)
+            if not wall[q] and q not in seen:
+                seen.add(q)
+                queue.append(q)
+    out = []
+    for r in range(rows):
+        out.append("".join("G" if (r, c) == goal else "." if (r, c) in seen else "#"
+                           for c in range(cols)))
+    return out
+
+
+def boltzmann_walks(game: CIRLGame, beta: float, *, num_walks: int, max_steps: int,
+                    generator: torch.Generator, model: str | None = None,
+                    person: str | None = None, prefix: str = "walk-") -> list:
+    """Sample walks of a Boltzmann-rational person in a robot-free game (|A_R| = 1) at
+    depth 0: a_H ~ π(a_H | s) ∝ exp(β Q*(s, a_H, 0; θ = 0)) (Eq. 1), s' ~ T, from s ~ P0
+    until a terminal state or ``max_steps`` moves; vectorised over walks.
+
+    Returns:
+        :class:`~pfhdp_torch.inference.Trace` objects (states before each move; a walk
+        ends before its terminal state), ids ``prefix + index``.
+    """
+    from ..inference.traces import Trace
+    from ..planning import value_iteration
+
+    if game.num_actions_r != 1:
+        raise ValueError("boltzmann_walks needs a robot-free game (|A_R| = 1)")
+    q = value_iteration(game)[:, :, 0, 0]  # [state, action_h]
+    log_pi = torch.log_softmax(beta * q, -1)
+    n = num_walks
+    s = torch.multinomial(game.initial, n, replacement=True, generator=generator)
+    states = torch.empty(n, max_steps, dtype=torch.long)
+    actions = torch.empty(n, max_steps, dtype=torch.long)
+    alive = torch.ones(n, dtype=torch.bool)
+    length = torch.zeros(n, dtype=torch.long)
+    for t in range(max_steps):
+        alive &= ~game.terminal[s]
+        if not bool(alive.any()):
+            break
+        a = torch.multinomial(log_pi[s].exp(), 1, generator=generator).squeeze(-1)
+        states[:, t], actions[:, t] = s, a
+        length += alive.long()
+        u = torch.rand(n, generator=generator, dtype=game.dtype)
+        s = torch.where(alive, game.step(s, a, torch.zeros_like(a), u), s)
+    out = []
+    for i in range(n):
+        L = int(length[i])
+        if L == 0:
+            continue
+        out.append(Trace(f"{prefix}{i}", states[i, :L].clone(), torch.zeros(L, dtype=torch.long),
+                         actions[i, :L].clone(), model=model, person=person))
+    return out

@@ -442,6 +442,34 @@ def _set_meta(metas: dict, trace: str, key: str, value, line: int, problems: _Pr
     m.lines.setdefault(key, line)
 
 
+_STEP_ALLOWED = frozenset({"record", *_STEP_KEYS, *_STEP_OPTIONAL})
+
+
+def _fast_step(rec: dict, line: int) -> _Row | None:
+    """A well-formed JSON step record without a belief, or ``None`` (then the checking
+    parser reads it and reports what is wrong)."""
+    try:
+        tr, st, s, ar, ah = (rec["trace"], rec["step"], rec["state"], rec["action_r"],
+                             rec["action_h"])
+    except KeyError:
+        return None
+    if not (type(st) is int and type(s) is int and type(ar) is int and type(ah) is int):
+        return None
+    if type(tr) is not str:
+        if type(tr) is not int:
+            return None
+        tr = str(tr)
+    rw = rec.get("reward")
+    if rw is not None:
+        if type(rw) is int:
+            rw = float(rw)
+        elif type(rw) is not float or not math.isfinite(rw):
+            return None
+    if rec.get("belief_r") is not None:
+        return None
+    return _Row(line, tr, st, s, ar, ah, rw, None)
+
+
 def _read_jsonl(text: str, problems: _Problems):
     rows, metas = [], {}
     for line_no, raw in enumerate(text.splitlines(), start=1):
@@ -457,6 +485,10 @@ def _read_jsonl(text: str, problems: _Problems):
             continue
         kind = rec.get("record")
         if kind == "step":
+            row = _fast_step(rec, line_no) if rec.keys() <= _STEP_ALLOWED else None
+            if row is not None:
+                rows.append(row)
+                continue
             unknown = sorted(set(rec) - {"record", *_STEP_KEYS, *_STEP_OPTIONAL})
             if unknown:
                 problems.add(line_no, unknown[0], "unknown field of a step record; expected "
@@ -591,8 +623,8 @@ def _check_meta(tid: str, meta: _Meta, TH: int | None, problems: _Problems,
     return theta
 
 
-def _validate_rows(rows: list[_Row], groups: list[list[int]], thetas: list[int | None],
-                   game: CIRLGame, problems: _Problems) -> None:
+def _validate_rows(rows: list[_Row], cols_all: torch.Tensor, groups: list[list[int]],
+                   thetas: list[int | None], game: CIRLGame, problems: _Problems) -> None:
     """Check the steps of the traces ``groups`` (row indices, in file order) against one
     game, vectorised over rows (no dense transition: T is read from the sparse form).
 
@@ -607,9 +639,7 @@ def _validate_rows(rows: list[_Row], groups: list[list[int]], thetas: list[int |
     first = torch.zeros(n, dtype=torch.bool)
     starts = torch.cumsum(lengths, 0) - lengths
     first[starts] = True
-    cols = torch.tensor([(r.state, r.action_h, r.action_r, r.step) for r in map(
-        rows.__getitem__, order)], dtype=torch.long).view(n, 4)
-    st, ah, ar, step = cols.unbind(-1)
+    st, ar, ah, step = cols_all[torch.tensor(order, dtype=torch.long)].unbind(-1)
     ok_s, ok_h, ok_r = (st >= 0) & (st < S), (ah >= 0) & (ah < AH), (ar >= 0) & (ar < AR)
     prev = torch.roll(torch.arange(n), 1)  # row before (meaningful where not first)
     expected = torch.where(first, 0, step[prev] + 1)
@@ -624,7 +654,7 @@ def _validate_rows(rows: list[_Row], groups: list[list[int]], thetas: list[int |
         bad_t[fi] = game.transition_prob(st[pi], ah[pi], ar[pi], st[fi]) <= 0
     th = torch.tensor([-1 if t is None else t for t in thetas], dtype=torch.long)[tix]
     bad_rw = torch.zeros(n, dtype=torch.bool)
-    has_rw = torch.tensor([rows[i].reward is not None for i in order], dtype=torch.bool)
+    has_rw = torch.tensor([rows[i].reward is not None for i in order], dtype=torch.bool).view(n)
     ci = (has_rw & (th >= 0) & in_range).nonzero().flatten()
     if len(ci):
         ci = ci[~game.terminal[st[ci]]]
@@ -634,7 +664,7 @@ def _validate_rows(rows: list[_Row], groups: list[list[int]], thetas: list[int |
     bad_b = torch.zeros(n, dtype=torch.bool)
     for j, i in enumerate(order):
         b = rows[i].belief_r
-        if b is not None and (len(b) != TH or min(b) < 0 or abs(sum(b) - 1) > 1e-4):
+        if b is not None and (len(b) != TH or min(b, default=0) < 0 or abs(sum(b) - 1) > 1e-4):
             bad_b[j] = True
     bad = ~in_range | bad_step | bad_p0 | bad_t | bad_rw | bad_b
     for j in bad.nonzero().flatten().tolist():
@@ -682,20 +712,24 @@ def _validate_rows(rows: list[_Row], groups: list[list[int]], thetas: list[int |
                          f"θ={t}) = {want:g}")
 
 
-def _build_trace(tid: str, trs: list[_Row], meta: _Meta, theta, game: CIRLGame) -> Trace:
+def _build_trace(tid: str, trs: list[_Row], cols: torch.Tensor, meta: _Meta, theta,
+                 game: CIRLGame) -> Trace:
     vals = meta.values
-    robot = {k.split(".", 1)[1]: v for k, v in vals.items() if k.startswith("robot.")}
-    tracker = {k.split(".", 1)[1]: v for k, v in vals.items() if k.startswith("tracker.")}
+    robot, tracker = {}, {}
+    for k, v in vals.items():
+        if "." in k:
+            section, _, name = k.partition(".")
+            (robot if section == "robot" else tracker)[name] = v
     extra = dict(vals.get("__extra__", {}))
     if "seed" in vals:
         extra["seed"] = vals["seed"]
     rewards = (torch.tensor([r.reward for r in trs], dtype=game.dtype)
-               if all(r.reward is not None for r in trs) else None)
+               if trs[0].reward is not None and all(r.reward is not None for r in trs)
+               else None)
     beliefs = (torch.tensor([r.belief_r for r in trs], dtype=game.dtype)
-               if all(r.belief_r is not None for r in trs) else None)
-    cols = torch.tensor([(r.state, r.action_r, r.action_h) for r in trs],
-                        dtype=torch.long).view(-1, 3).T.contiguous()
-    return Trace(
+               if trs[0].belief_r is not None and all(r.belief_r is not None for r in trs)
+               else None)
+    return Trace(  # cols: [field, time] views into the file's column tensor
         trace_id=tid, states=cols[0], actions_r=cols[1], actions_h=cols[2],
         rewards=rewards, belief_r=beliefs, theta=theta, person=vals.get("person"),
         model=vals.get("model"), robot=robot, tracker=tracker, meta=extra,
@@ -727,17 +761,25 @@ def _validate(rows: list[_Row], metas: dict, resolve, problems: _Problems,
         key, game = got
         thetas[tid] = _check_meta(tid, meta, game.num_thetas, problems, model_name)
         per_game.setdefault(key, (game, []))[1].append(tid)
+    # [row, (state, action_r, action_h, step)] in file order: one tensor for the file
+    cols = torch.tensor([(r.state, r.action_r, r.action_h, r.step) for r in rows],
+                        dtype=torch.long).view(len(rows), 4)
     for game, tids in per_game.values():
-        _validate_rows(rows, [by_trace[t] for t in tids], [thetas[t] for t in tids], game,
-                       problems)
+        _validate_rows(rows, cols, [by_trace[t] for t in tids], [thetas[t] for t in tids],
+                       game, problems)
     if problems:
         return []
+    order = [i for idx in by_trace.values() for i in idx]
+    by_field = cols[torch.tensor(order, dtype=torch.long)].T[:3].contiguous()  # [3, row]
     out = []
     key_of = {t: k for k, (_, tids) in per_game.items() for t in tids}
+    start = 0
     for tid, idx in by_trace.items():
         key = key_of[tid]
-        out.append((_build_trace(tid, [rows[i] for i in idx], metas.get(tid, _Meta()),
-                                 thetas[tid], per_game[key][0]), key))
+        end = start + len(idx)
+        out.append((_build_trace(tid, [rows[i] for i in idx], by_field[:, start:end],
+                                 metas.get(tid, _Meta()), thetas[tid], per_game[key][0]), key))
+        start = end
     return out
 
 
