@@ -38,9 +38,11 @@ import torch
 from ..errors import FitError
 from ..game import CIRLGame
 from ..planning import BeliefSpacePlanner, value_iteration
+from .model import BetaModel, TrackerSettings
 from .traces import TraceSet
 
-__all__ = ["ExactLikelihood", "exact_path_applies", "why_exact"]
+__all__ = ["ExactBetaModel", "ExactLikelihood", "build_exact_model", "exact_path_applies",
+           "why_exact"]
 
 
 def why_exact(game: CIRLGame, depth: int) -> str | None:
@@ -122,16 +124,28 @@ class ExactLikelihood:
             valid_a[self._moves_of_game[gi], : games[k].num_actions_h] = True
         self._valid_a = valid_a
         if depth == 0:
-            # per move: Q*(s, ·, a_R, θ) [move, action_h, theta] (zero-padded)
-            q_rows = torch.zeros(M, AH, TH, dtype=self.dtype)
+            # Q*(s, ·, a_R, θ) once per distinct (game, s, a_R) a move visits:
+            # q_rows [row, action_h, theta] (zero-padded), row_of_move [move]
+            code = torch.empty(M, dtype=torch.long)
+            base = 0
+            for gi, k in enumerate(keys):
+                g, idx = games[k], self._moves_of_game[gi]
+                code[idx] = base + pk.states[idx] * g.num_actions_r + pk.actions_r[idx]
+                base += g.num_states * g.num_actions_r
+            uniq, self._row_of_move = torch.unique(code, return_inverse=True)
+            U = int(uniq.shape[0])
+            q_rows = torch.zeros(U, AH, TH, dtype=self.dtype)
+            valid_u = torch.zeros(U, AH, dtype=torch.bool)
             for gi, k in enumerate(keys):
                 g, idx = games[k], self._moves_of_game[gi]
                 if not len(idx):
                     continue
+                rows = self._row_of_move[idx]
                 q = value_iteration(g).to(self.dtype)  # [S, AH, AR, Θ]
-                rows = q[pk.states[idx], :, pk.actions_r[idx], :]  # [m, AH_g, Θ_g]
-                q_rows[idx, : g.num_actions_h, : g.num_thetas] = rows
-            self._q_rows = q_rows
+                q_rows[rows, : g.num_actions_h, : g.num_thetas] = q[pk.states[idx], :,
+                                                                     pk.actions_r[idx], :]
+                valid_u[rows, : g.num_actions_h] = True
+            self._q_rows, self._valid_u = q_rows, valid_u
         else:
             self.planners = dict(planners or {})
             for k in keys:
@@ -164,8 +178,10 @@ class ExactLikelihood:
         """
         bm = self._beta_moves(beta)
         if self.depth == 0:
-            b = bm[..., None, None] if bm.dim() else bm
-            logits = (b * self._q_rows).masked_fill(~self._valid_a[..., None], -math.inf)
+            if not bm.dim():
+                return self._log_pi_unique(bm)[self._row_of_move]
+            logits = bm[:, None, None] * self._q_rows[self._row_of_move]
+            logits = logits.masked_fill(~self._valid_a[..., None], -math.inf)
             return torch.log_softmax(logits, 1)  # Eq. 1 at Q⁰ = Q*
         pk = self.packed
         AH = self._valid_a.shape[1]
@@ -189,8 +205,16 @@ class ExactLikelihood:
                                  torch.arange(g.num_thetas)[None, :]), lp)
         return out
 
+    def _log_pi_unique(self, beta: torch.Tensor) -> torch.Tensor:
+        """Depth 0, one β: log π over the distinct (game, s, a_R) rows, ``[row, AH, Θ]``."""
+        logits = (beta * self._q_rows).masked_fill(~self._valid_u[..., None], -math.inf)
+        return torch.log_softmax(logits, 1)  # Eq. 1 at Q⁰ = Q*
+
     def log_pi_moves(self, beta) -> torch.Tensor:
         """log π_H(a_H⁽ᵗ⁾ | s⁽ᵗ⁾, a_R⁽ᵗ⁾, θ; β) of every recorded move, ``[move, theta]``."""
+        bm = self._beta_moves(beta)
+        if self.depth == 0 and not bm.dim():  # gather from the distinct rows
+            return self._log_pi_unique(bm)[self._row_of_move, self.packed.actions_h]
         rows = self.log_pi_rows(beta)
         idx = self.packed.actions_h[:, None, None].expand(rows.shape[0], 1, rows.shape[2])
         return rows.gather(1, idx).squeeze(1)
@@ -230,3 +254,161 @@ class ExactLikelihood:
             if theta is not None:
                 return bool(per.gather(-1, theta[:, None]).all())
             return bool(per.any(-1).all())
+
+
+class ExactBetaModel(BetaModel):
+    """The Pyro model of :class:`~.model.BetaModel` on the exact, tracker-free likelihood
+    (:class:`ExactLikelihood`); traces may span several games.
+
+    Same latent sites (``beta``, or ``log_beta_loc``/``log_beta_scale``/``log_beta_z`` and
+    the deterministic ``beta`` per person) and the same priors; the likelihood enters as
+    one ``pyro.factor`` of Σ_i log p(D_i | β) with θ̂ summed out exactly (or observed), so
+    there is nothing to enumerate and the objective is deterministic.
+
+    Args:
+        traces: validated traces (one or several games).
+        depth: the human's depth d.
+        planners: per-game planners for depth ≥ 1 (see :class:`ExactLikelihood`).
+        beta_r: the recorded β_R per trace (kept for the fit's settings; it does not
+            enter this likelihood).
+        reason: why no tracker is needed (for notes), from :func:`why_exact`.
+        theta_known, per_person, share_beta, prior_loc, prior_scale, hyper_scale: as
+            for :class:`~.model.BetaModel` (``share_beta`` changes nothing here: β_R acts
+            only through the tracker).
+    """
+
+    def __init__(self, traces: TraceSet, *, depth: int,
+                 planners: Mapping[str, BeliefSpacePlanner] | None = None,
+                 beta_r: torch.Tensor | None = None, theta_known: bool = False,
+                 per_person: bool = False, share_beta: bool = False, prior_loc: float = 0.0,
+                 prior_scale: float = 1.0, hyper_scale: float = 1.0):
+        for name, v in (("prior_scale", prior_scale), ("hyper_scale", hyper_scale)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not math.isfinite(prior_loc):
+            raise ValueError(f"prior_loc must be finite, got {prior_loc!r}")
+        self.lik = ExactLikelihood(traces, depth=depth, planners=planners)
+        self.traces = traces
+        self.games = traces.games
+        self.game = next(iter(traces.games.values()))  # dtype; the game of a one-game set
+        self.depth = depth
+        self.planner = (self.lik.planners[next(iter(self.games))] if depth and
+                        len(self.games) == 1 else _DepthOnly(depth))
+        self.robot = None
+        self.settings = TrackerSettings(num_particles=0, kappa=None)
+        self.num_traces = len(traces)
+        self.num_steps = int(traces.lengths.max())
+        theta = traces.thetas()
+        if theta_known and bool((theta < 0).any()):
+            missing = [traces.ids[i] for i in (theta < 0).nonzero().flatten().tolist()]
+            raise ValueError(f"theta_known needs θ̂ for every trace; missing for {missing[:5]}")
+        self.theta_known, self.theta = theta_known, theta
+        self.per_person = per_person
+        self.person_names, self.person_index = traces.persons()
+        self.share_beta_requested = share_beta
+        self.share_beta = False  # β_R enters only through the tracker, which is not needed
+        self.prior_loc, self.prior_scale, self.hyper_scale = prior_loc, prior_scale, hyper_scale
+        n = self.num_traces
+        self.beta_r = (torch.ones(n, dtype=self.game.dtype) if beta_r is None
+                       else torch.as_tensor(beta_r, dtype=self.game.dtype).expand(n))
+        self._generation = 0
+        self.belief_h = self.tracker_ess = None
+        self.reason = "; ".join(sorted({why_exact(g, depth) for g in self.games.values()}))
+        self._padded = None
+
+    # the padded layout only for exports (ArviZ); the likelihood never pads
+    def _pad(self):
+        if self._padded is None:
+            self._padded = self.traces.padded()
+        return self._padded
+
+    states = property(lambda self: self._pad()[0])
+    actions_r = property(lambda self: self._pad()[1])
+    actions_h = property(lambda self: self._pad()[2])
+    mask = property(lambda self: self._pad()[3])
+
+    @property
+    def num_moves(self) -> int:
+        return self.lik.num_moves
+
+    def track(self, beta_r, *, seed=None):
+        raise FitError("the exact likelihood runs no tracker")
+
+    def log_pi(self, beta_trace):
+        raise FitError("the exact likelihood is packed over moves: use "
+                       "lik.log_pi_moves / lik.log_pi_rows")
+
+    def log_lik_table(self, beta_trace, *, seed=None) -> torch.Tensor:
+        """log p(D_i | θ, β) ``[trace, theta]`` (``seed`` is accepted for the common
+        interface; nothing here is random)."""
+        return self.lik.log_lik_table(beta_trace)
+
+    def log_marginal(self, table: torch.Tensor) -> torch.Tensor:
+        return self.lik.log_marginal(table, self.theta if self.theta_known else None)
+
+    def theta_posterior(self, table: torch.Tensor) -> torch.Tensor:
+        if self.theta_known:
+            return torch.nn.functional.one_hot(self.theta, self.lik.num_thetas).to(table.dtype)
+        return self.lik.theta_posterior(table)
+
+    def all_optimal(self, beta_trace) -> bool:
+        return self.lik.all_optimal(beta_trace, self.theta if self.theta_known else None)
+
+    def __call__(self):
+        import pyro
+        import pyro.distributions as dist
+
+        dtype = self.game.dtype
+        loc = torch.tensor(self.prior_loc, dtype=dtype)
+        scale = torch.tensor(self.prior_scale, dtype=dtype)
+        if self.per_person:
+            m = pyro.sample("log_beta_loc", dist.Normal(loc, scale))
+            s = pyro.sample("log_beta_scale",
+                            dist.HalfNormal(torch.tensor(self.hyper_scale, dtype=dtype)))
+            with pyro.plate("persons", len(self.person_names), dim=-1):
+                z = pyro.sample("log_beta_z", dist.Normal(torch.zeros((), dtype=dtype), 1.0))
+                beta_p = pyro.deterministic("beta", (m + s * z).exp())
+            beta_trace = beta_p[self.person_index]  # [trace]
+        else:
+            beta_trace = pyro.sample("beta", dist.LogNormal(loc, scale))  # inference on log β
+        # Σ_i log p(D_i | β): θ̂ summed out exactly (or observed) inside the factor
+        pyro.factor("traces", self.log_marginal(self.log_lik_table(beta_trace)).sum())
+
+
+class _DepthOnly:
+    """Stands in for the planner where only its depth is read (several games)."""
+
+    def __init__(self, depth: int):
+        self.depth = depth
+
+
+def build_exact_model(traces: TraceSet, cfg, *, theta_known: bool = False,
+                      per_person: bool = False, share_beta: bool = False,
+                      prior_loc: float = 0.0, prior_scale: float = 1.0,
+                      depth: int | None = None) -> ExactBetaModel | None:
+    """The :class:`ExactBetaModel` of traces and their model file(s), or ``None`` when the
+    likelihood needs the tracker (:func:`why_exact`).
+
+    Args:
+        cfg: a :class:`~pfhdp_torch.config.ModelConfig`, or ``{game key: ModelConfig}``
+            for a set over several games (their ``[human] depth`` must agree unless
+            ``depth`` overrides it).
+        depth: the human's depth d (default: the model file's).
+    """
+    from ..config import ModelConfig
+    from .datasets import common_setting
+
+    configs = ({k: cfg for k in traces.games} if isinstance(cfg, ModelConfig) else dict(cfg))
+    missing = [k for k in traces.games if k not in configs]
+    if missing:
+        raise FitError(f"no model file for game(s) {missing[:5]} of the traces")
+    if depth is None:
+        depth = common_setting({k: configs[k] for k in traces.games}, "human", "depth")
+    if not exact_path_applies(traces.games, depth):
+        return None
+    beta_r = torch.tensor([t.robot.get("beta_r", configs[k].robot_beta)
+                           for t, k in zip(traces, traces.game_keys)],
+                          dtype=next(iter(traces.games.values())).dtype)
+    return ExactBetaModel(traces, depth=depth, beta_r=beta_r, theta_known=theta_known,
+                          per_person=per_person, share_beta=share_beta, prior_loc=prior_loc,
+                          prior_scale=prior_scale)

@@ -245,12 +245,28 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                      per_person: bool = False, share_beta: bool = False,
                      prior_loc: float = 0.0, prior_scale: float = 1.0,
                      num_particles: int | None = None, tracker: TrackerSettings | None = None,
-                     seed: int = 0, qstar: torch.Tensor | None = None) -> BetaModel:
+                     seed: int = 0, qstar: torch.Tensor | None = None,
+                     depth: int | None = None) -> BetaModel:
     """The :class:`~.model.BetaModel` of a model file and traces: the human's depth from
     ``cfg``; the robot's settings and the human's tracker settings from the traces'
-    metadata where recorded, else from ``cfg``."""
+    metadata where recorded, else from ``cfg``.
+
+    When nothing in the likelihood depends on the human's tracker (depth 0, |Θ| = 1 or a
+    one-action robot) the model is an :class:`~.exact.ExactBetaModel`: no tracker, moves
+    packed over every game of the traces (``cfg`` may then map each game to its model
+    file)."""
+    from .exact import build_exact_model
+
+    exact = build_exact_model(traces, cfg, theta_known=theta_known, per_person=per_person,
+                              share_beta=share_beta, prior_loc=prior_loc,
+                              prior_scale=prior_scale, depth=depth)
+    if exact is not None:
+        return exact
+    if not isinstance(cfg, ModelConfig):
+        raise FitError("traces of several games can be fitted together only when the "
+                       "likelihood needs no tracker (depth 0, |Θ| = 1 or a one-action robot)")
     game = traces.game
-    depth_h = cfg.human.depth
+    depth_h = cfg.human.depth if depth is None else depth
     depth_r = _uniform(traces, "robot", "depth", cfg.robot_depth)
     lam = _uniform(traces, "robot", "soft_rationality", cfg.robot.soft_rationality)
     hm = _uniform(traces, "robot", "human_model", cfg.robot.human_model)
@@ -451,6 +467,8 @@ def _grid_quantile(u: torch.Tensor, dens: torch.Tensor, q: float) -> float:
 def _all_optimal(model: BetaModel, beta_trace) -> bool:
     """Every action is optimal (within round-off) under some θ per trace (the known θ̂
     where given), at the estimate: then the likelihood increases without bound in β."""
+    if hasattr(model, "all_optimal"):  # the exact model checks its packed moves
+        return model.all_optimal(beta_trace)
     with torch.no_grad():
         lp = model.log_pi(beta_trace)  # [trace, time, Θ, AH]
         idx = model.actions_h[..., None, None].expand(*lp.shape[:-1], 1)
@@ -473,7 +491,7 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
              tracker: TrackerSettings | None = None, grid_size: int | None = None,
              grid_width: float = 5.0, num_draws: int = 1000, seed: int = 0,
              progress: Callable[[int, int, float | None], None] | None = None,
-             model: BetaModel | None = None) -> FitResult:
+             model: BetaModel | None = None, depth: int | None = None) -> FitResult:
     """Fit β (and θ̂) to traces (docs/model.md §7).
 
     Args:
@@ -494,6 +512,11 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         seed: seeds the tracker and the draws.
         progress: ``progress(step, total, loss)`` after every optimisation step / grid point.
         model: reuse an already built :class:`~.model.BetaModel` (its tracker run).
+        depth: the human's depth d (default: the model file's ``[human] depth``).
+
+    ``traces`` may span several games (each trace's ``model``); ``cfg`` is then
+    ``{game key: ModelConfig}`` and the likelihood must need no tracker (depth 0,
+    |Θ| = 1 or a one-action robot): one likelihood, one posterior across the games.
     Returns:
         :class:`FitResult`.
     """
@@ -508,11 +531,15 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
             model = build_beta_model(traces, cfg, theta_known=theta_known, per_person=per_person,
                                      share_beta=share_beta, prior_loc=prior_loc,
                                      prior_scale=prior_scale, num_particles=num_particles,
-                                     tracker=tracker, seed=seed)
+                                     tracker=tracker, seed=seed, depth=depth)
         result = _fit(model, method, num_steps=num_steps, lr=lr, grid_size=grid_size,
                       grid_width=grid_width, num_draws=num_draws, seed=seed, progress=progress)
-    result.config = cfg
+    result.config = cfg if isinstance(cfg, ModelConfig) else None
     result.trace_ids = traces.ids
+    if getattr(model, "lik", None) is not None:  # the exact, tracker-free likelihood
+        result.notes.append(f"exact likelihood without a tracker: {model.reason}")
+        result.diagnostics["likelihood"] = "exact"
+        result.settings["models"] = list(traces.games)
     result._data = (model.states, model.actions_r, model.actions_h, model.mask)
     br = model.beta_r
     result.settings.update({

@@ -229,16 +229,14 @@ class TraceSet:
         """``(states, actions_r, actions_h, mask)``, each ``[trace, time]``; steps past a
         trace's end repeat its last row and have ``mask = False``. (The tracker needs this
         layout; the exact likelihood uses :meth:`packed`.)"""
+        pk = self.packed()
         n, T = len(self.traces), int(self.lengths.max())
-        out = [torch.zeros(n, T, dtype=torch.long) for _ in range(3)]
         mask = torch.zeros(n, T, dtype=torch.bool)
-        for i, tr in enumerate(self.traces):
-            L = tr.num_steps
-            for x, src in zip(out, (tr.states, tr.actions_r, tr.actions_h)):
-                x[i, :L] = src
-                x[i, L:] = src[-1]
-            mask[i, :L] = True
-        return out[0], out[1], out[2], mask
+        mask[pk.trace, pk.step] = True
+        # each slot's source move: its own, or the trace's last one past the end
+        last = pk.offsets[1:] - 1  # [trace]
+        src = torch.minimum(pk.offsets[:-1, None] + torch.arange(T), last[:, None])
+        return pk.states[src], pk.actions_r[src], pk.actions_h[src], mask
 
     def thetas(self) -> torch.Tensor:
         """θ̂ per trace, ``[trace]`` long, −1 where unknown."""
