@@ -384,16 +384,15 @@ class _DepthOnly:
 
 def build_exact_model(traces: TraceSet, cfg, *, theta_known: bool = False,
                       per_person: bool = False, share_beta: bool = False,
-                      prior_loc: float = 0.0, prior_scale: float = 1.0,
-                      depth: int | None = None) -> ExactBetaModel | None:
+                      prior_loc: float = 0.0, prior_scale: float = 1.0
+                      ) -> ExactBetaModel | None:
     """The :class:`ExactBetaModel` of traces and their model file(s), or ``None`` when the
     likelihood needs the tracker (:func:`why_exact`).
 
     Args:
         cfg: a :class:`~pfhdp_torch.config.ModelConfig`, or ``{game key: ModelConfig}``
-            for a set over several games (their ``[human] depth`` must agree unless
-            ``depth`` overrides it).
-        depth: the human's depth d (default: the model file's).
+            for a set over several games (their ``[human]`` settings must agree: one
+            fit has one human model; each game keeps its own robot settings).
     """
     from ..config import ModelConfig
     from .datasets import common_setting
@@ -402,13 +401,19 @@ def build_exact_model(traces: TraceSet, cfg, *, theta_known: bool = False,
     missing = [k for k in traces.games if k not in configs]
     if missing:
         raise FitError(f"no model file for game(s) {missing[:5]} of the traces")
-    if depth is None:
-        depth = common_setting({k: configs[k] for k in traces.games}, "human", "depth")
+    used = {k: configs[k] for k in traces.games}
+    depth = common_setting(used, "human", "depth")
     if not exact_path_applies(traces.games, depth):
         return None
+    planners = None
+    if depth > 0:
+        common_setting(used, "human", "robot_model")
+        planners = {k: BeliefSpacePlanner(g, depth=depth, qstar=value_iteration(g),
+                                          **configs[k].planner_options)
+                    for k, g in traces.games.items()}
     beta_r = torch.tensor([t.robot.get("beta_r", configs[k].robot_beta)
                            for t, k in zip(traces, traces.game_keys)],
                           dtype=next(iter(traces.games.values())).dtype)
-    return ExactBetaModel(traces, depth=depth, beta_r=beta_r, theta_known=theta_known,
-                          per_person=per_person, share_beta=share_beta, prior_loc=prior_loc,
-                          prior_scale=prior_scale)
+    return ExactBetaModel(traces, depth=depth, planners=planners, beta_r=beta_r,
+                          theta_known=theta_known, per_person=per_person,
+                          share_beta=share_beta, prior_loc=prior_loc, prior_scale=prior_scale)

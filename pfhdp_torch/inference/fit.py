@@ -245,8 +245,7 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                      per_person: bool = False, share_beta: bool = False,
                      prior_loc: float = 0.0, prior_scale: float = 1.0,
                      num_particles: int | None = None, tracker: TrackerSettings | None = None,
-                     seed: int = 0, qstar: torch.Tensor | None = None,
-                     depth: int | None = None) -> BetaModel:
+                     seed: int = 0, qstar: torch.Tensor | None = None) -> BetaModel:
     """The :class:`~.model.BetaModel` of a model file and traces: the human's depth from
     ``cfg``; the robot's settings and the human's tracker settings from the traces'
     metadata where recorded, else from ``cfg``.
@@ -259,14 +258,14 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
 
     exact = build_exact_model(traces, cfg, theta_known=theta_known, per_person=per_person,
                               share_beta=share_beta, prior_loc=prior_loc,
-                              prior_scale=prior_scale, depth=depth)
+                              prior_scale=prior_scale)
     if exact is not None:
         return exact
     if not isinstance(cfg, ModelConfig):
         raise FitError("traces of several games can be fitted together only when the "
                        "likelihood needs no tracker (depth 0, |Θ| = 1 or a one-action robot)")
     game = traces.game
-    depth_h = cfg.human.depth if depth is None else depth
+    depth_h = cfg.human.depth
     depth_r = _uniform(traces, "robot", "depth", cfg.robot_depth)
     lam = _uniform(traces, "robot", "soft_rationality", cfg.robot.soft_rationality)
     hm = _uniform(traces, "robot", "human_model", cfg.robot.human_model)
@@ -328,7 +327,9 @@ def _log_joint(model: BetaModel, v: torch.Tensor) -> torch.Tensor:
 def _optimise(model: BetaModel, guide, *, num_steps: int, lr: float, progress) -> list[float]:
     # θ̂ is summed out exactly by TraceEnum_ELBO; observed (theta_known) nothing is left to
     # enumerate and the plain ELBO is the same objective
-    elbo = Trace_ELBO() if model.theta_known else TraceEnum_ELBO(max_plate_nesting=2)
+    # (the exact model sums θ̂ out inside its factor: nothing to enumerate either)
+    plain = model.theta_known or getattr(model, "lik", None) is not None
+    elbo = Trace_ELBO() if plain else TraceEnum_ELBO(max_plate_nesting=2)
     optim = ClippedAdam({"lr": lr, "lrd": 0.02 ** (1 / max(num_steps, 1)), "clip_norm": 10.0})
     svi = SVI(model, guide, optim, elbo)
     losses = []
@@ -491,7 +492,7 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
              tracker: TrackerSettings | None = None, grid_size: int | None = None,
              grid_width: float = 5.0, num_draws: int = 1000, seed: int = 0,
              progress: Callable[[int, int, float | None], None] | None = None,
-             model: BetaModel | None = None, depth: int | None = None) -> FitResult:
+             model: BetaModel | None = None) -> FitResult:
     """Fit β (and θ̂) to traces (docs/model.md §7).
 
     Args:
@@ -512,7 +513,6 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         seed: seeds the tracker and the draws.
         progress: ``progress(step, total, loss)`` after every optimisation step / grid point.
         model: reuse an already built :class:`~.model.BetaModel` (its tracker run).
-        depth: the human's depth d (default: the model file's ``[human] depth``).
 
     ``traces`` may span several games (each trace's ``model``); ``cfg`` is then
     ``{game key: ModelConfig}`` and the likelihood must need no tracker (depth 0,
@@ -531,7 +531,7 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
             model = build_beta_model(traces, cfg, theta_known=theta_known, per_person=per_person,
                                      share_beta=share_beta, prior_loc=prior_loc,
                                      prior_scale=prior_scale, num_particles=num_particles,
-                                     tracker=tracker, seed=seed, depth=depth)
+                                     tracker=tracker, seed=seed)
         result = _fit(model, method, num_steps=num_steps, lr=lr, grid_size=grid_size,
                       grid_width=grid_width, num_draws=num_draws, seed=seed, progress=progress)
     result.config = cfg if isinstance(cfg, ModelConfig) else None
