@@ -105,9 +105,8 @@ def numpy_mle(model_dir: str, files: list[str]) -> dict:
     """Exact Boltzmann MLE of one β with numpy only (no torch, no pfhdp_torch): maze move
     tables from the layouts, Q* by value iteration, Newton on the concave log-likelihood
     ℓ(β) = Σ_moves [β Q*(s, a) − log Σ_a' exp(β Q*(s, a'))]."""
-    import tomllib
-
     import numpy as np
+    import tomllib
 
     moves = {}  # model → list of (state index into its free cells, action)
     for f in files:

@@ -348,6 +348,9 @@ class CIRLGame:
             k: getattr(self, k).to(dtype)
             for k in ("next_prob", "reward", "initial", "prior", "theta_features")
         }
+        # rows valid at the old precision are renormalised at the new one (round-off only)
+        for k in ("next_prob", "initial", "prior"):
+            cast[k] = cast[k] / cast[k].sum(-1, keepdim=True)
         return CIRLGame(
             next_state=self.next_state,
             terminal=self.terminal,

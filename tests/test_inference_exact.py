@@ -15,7 +15,6 @@ from pfhdp_torch.inference.exact import ExactLikelihood, exact_path_applies, why
 from pfhdp_torch.planning import BeliefSpacePlanner
 
 
-
 @pytest.fixture(autouse=True, scope="module")
 def _float64():
     old = torch.get_default_dtype()
@@ -118,7 +117,10 @@ def test_per_trace_beta_and_gradient_against_finite_differences():
         tab = lik.log_lik_table(beta)
         for i, b in enumerate((0.5, 1.0, 2.0)):
             torch.testing.assert_close(tab[i], lik.log_lik_table(b)[i])
-        f = lambda x: lik.log_marginal(lik.log_lik_table(x)).sum()  # noqa: E731
+
+        def f(x, lik=lik):
+            return lik.log_marginal(lik.log_lik_table(x)).sum()
+
         (grad,) = torch.autograd.grad(f(beta), beta)
         h = 1e-5
         for i in range(3):

@@ -286,11 +286,11 @@ def random_layout(rows: int, cols: int, *, seed: int = 0, wall_fraction: float =
 
 
 def boltzmann_walks(game: CIRLGame, beta: float, *, num_walks: int, max_steps: int,
-                    generator: torch.Generator, model: str | None = None,
+                    generator: torch.Generator, depth: int = 0, model: str | None = None,
                     person: str | None = None, prefix: str = "walk-") -> list:
-    """Sample walks of a Boltzmann-rational person in a robot-free game (|A_R| = 1) at
-    depth 0: a_H ~ π(a_H | s) ∝ exp(β Q*(s, a_H, 0; θ = 0)) (Eq. 1), s' ~ T, from s ~ P0
-    until a terminal state or ``max_steps`` moves; vectorised over walks.
+    """Sample walks of a Boltzmann-rational person in a robot-free game (|A_R| = 1):
+    a_H ~ π(a_H | s) ∝ exp(β Qᵈ(s, a_H, 0; θ = 0)) (Eq. 1; d = 0: Q* itself), s' ~ T,
+    from s ~ P0 until a terminal state or ``max_steps`` moves; vectorised over walks.
 
     Returns:
         :class:`~pfhdp_torch.inference.Trace` objects (states before each move; a walk
@@ -301,8 +301,15 @@ def boltzmann_walks(game: CIRLGame, beta: float, *, num_walks: int, max_steps: i
 
     if game.num_actions_r != 1:
         raise ValueError("boltzmann_walks needs a robot-free game (|A_R| = 1)")
-    q = value_iteration(game)[:, :, 0, 0]  # [state, action_h]
-    log_pi = torch.log_softmax(beta * q, -1)
+    if depth == 0:
+        log_pi = torch.log_softmax(beta * value_iteration(game)[:, :, 0, 0], -1)
+    else:  # Qᵈ does not depend on the belief when |A_R| = 1
+        from ..planning import BeliefSpacePlanner
+
+        states = torch.arange(game.num_states)
+        out = BeliefSpacePlanner(game, depth=depth).evaluate(
+            states, game.prior.expand(game.num_states, -1), float(beta))
+        log_pi = out.log_pi_h[:, :, 0, 0]  # [state, action_h]
     n = num_walks
     s = torch.multinomial(game.initial, n, replacement=True, generator=generator)
     states = torch.empty(n, max_steps, dtype=torch.long)

@@ -34,8 +34,8 @@ import torch
 
 from ..errors import FitError
 
-__all__ = ["add_parser", "compare_fits", "loo_inference_data", "pointwise_log_likelihood",
-           "run", "write_loo"]
+__all__ = ["add_parser", "compare_fits", "compare_idata", "loo_inference_data",
+           "pointwise_log_likelihood", "run", "write_loo"]
 
 
 def _arviz():
@@ -144,7 +144,6 @@ def compare_fits(folders, *, labels=None, scale: str = "log"):
     Raises:
         FitError: fewer than two fits, or fits of different traces.
     """
-    az = _arviz()
     folders = [Path(f) for f in folders]
     if len(folders) < 2:
         raise FitError("compare needs at least two fits")
@@ -156,7 +155,16 @@ def compare_fits(folders, *, labels=None, scale: str = "log"):
             while name in labels:
                 name, k = f"{base}-{k}", k + 1
             labels.append(name)
-    idatas = {lab: _load(f) for lab, f in zip(labels, folders)}
+    return compare_idata({lab: _load(f) for lab, f in zip(labels, folders)}, scale=scale)
+
+
+def compare_idata(idatas: dict, *, scale: str = "log"):
+    """PSIS-LOO comparison of ``{label: InferenceData}`` (each with
+    ``log_likelihood["traces"]`` over the same traces); returns ``(table, loos)`` as
+    :func:`compare_fits`."""
+    az = _arviz()
+    if len(idatas) < 2:
+        raise FitError("compare needs at least two fits")
     ref_lab, ref = next(iter(idatas.items()))
     ref_ids = list(ref.log_likelihood["traces"].coords["trace"].values)
     for lab, idata in idatas.items():
@@ -168,6 +176,9 @@ def compare_fits(folders, *, labels=None, scale: str = "log"):
                            "compare fits of the same trace files")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # k̂ warnings are in the table
+        # ArviZ's own use of deprecated pandas / xarray keywords
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", FutureWarning)
         loos = {lab: az.loo(idata, var_name="traces", pointwise=True, scale=scale)
                 for lab, idata in idatas.items()}
         table = az.compare(loos, ic="loo", scale=scale)
