@@ -7,9 +7,15 @@
   :func:`exact_atom_tracker` for a finite prior;
 - :mod:`.model` — :class:`BetaModel`, the Pyro model over β (LogNormal prior) and θ̂
   (enumerated exactly) with traces in a ``pyro.plate``;
-- :mod:`.fit` — :func:`fit_beta` (MAP, SVI, exact grid) and :class:`FitResult`.
+- :mod:`.fit` — :func:`fit_beta` (MAP, SVI, exact grid) and :class:`FitResult`;
+- :mod:`.datasets` — :func:`load_dataset`: trace files of many games, each trace's model
+  resolved by name (docs/datasets.md);
+- :mod:`.exact` — the exact, tracker-free likelihood over packed moves (depth 0,
+  |Θ| = 1 or a one-action robot);
+- :mod:`.compare` — PSIS-LOO comparison of fitted human models over traces (ArviZ).
 """
 
+from .datasets import Dataset, load_dataset
 from .diff_smc import (
     RESAMPLING,
     DifferentiableSMCFilter,
@@ -17,25 +23,39 @@ from .diff_smc import (
     ReparamSeededDirichlet,
     exact_atom_tracker,
 )
+from .exact import ExactBetaModel, ExactLikelihood, exact_path_applies
 from .fit import METHODS, FitResult, build_beta_model, fit_beta
 from .model import BetaModel, TrackerSettings, human_log_lik
-from .traces import Trace, TraceSet, read_traces, traces_from_result, write_traces
+from .traces import (
+    PackedTraces,
+    Trace,
+    TraceSet,
+    read_traces,
+    traces_from_result,
+    write_traces,
+)
 
 __all__ = [
     "METHODS",
     "RESAMPLING",
     "BetaModel",
+    "Dataset",
     "DifferentiableSMCFilter",
     "DifferentiableTracker",
+    "ExactBetaModel",
+    "ExactLikelihood",
     "FitResult",
     "ReparamSeededDirichlet",
     "Trace",
     "TraceSet",
     "TrackerSettings",
+    "PackedTraces",
     "build_beta_model",
+    "exact_path_applies",
     "exact_atom_tracker",
     "fit_beta",
     "human_log_lik",
+    "load_dataset",
     "read_traces",
     "traces_from_result",
     "write_traces",

@@ -67,11 +67,13 @@ def pointwise_log_likelihood(model, result, *, max_draws: int | None = None) -> 
     return torch.stack(rows)
 
 
-def loo_inference_data(result, model, *, chains: int = 4, label: str | None = None):
+def loo_inference_data(result, model, *, chains: int = 4, label: str | None = None,
+                       max_draws: int | None = None):
     """An ArviZ ``InferenceData`` with the posterior draws of β and the pointwise
-    log-likelihood per trace (``log_likelihood["traces"]``, dims chain, draw, trace)."""
+    log-likelihood per trace (``log_likelihood["traces"]``, dims chain, draw, trace), at
+    the first ``max_draws`` draws (default: all)."""
     az = _arviz()
-    ll = pointwise_log_likelihood(model, result)
+    ll = pointwise_log_likelihood(model, result, max_draws=max_draws)
     n_draw = ll.shape[0] // chains
     if n_draw < 1:
         raise FitError(f"need at least {chains} posterior draws, got {ll.shape[0]}")
@@ -98,10 +100,12 @@ def loo_inference_data(result, model, *, chains: int = 4, label: str | None = No
                         dims=dims, attrs=attrs)
 
 
-def write_loo(path, *, result, model, label: str | None = None) -> Path:
-    """Write :func:`loo_inference_data` as NetCDF, atomically (temporary file + rename)."""
+def write_loo(path, *, result, model, label: str | None = None, max_draws: int = 500
+              ) -> Path:
+    """Write :func:`loo_inference_data` (at ``max_draws`` draws) as NetCDF, atomically
+    (temporary file + rename)."""
     path = Path(path)
-    idata = loo_inference_data(result, model, label=label)
+    idata = loo_inference_data(result, model, label=label, max_draws=max_draws)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
