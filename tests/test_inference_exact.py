@@ -152,5 +152,6 @@ def test_all_optimal():
     opt = Trace("o", torch.tensor([0, 1]), torch.zeros(2, dtype=torch.long), torch.tensor([1, 1]))
     bad = Trace("b", torch.tensor([0, 0]), torch.zeros(2, dtype=torch.long), torch.tensor([0, 1]))
     for depth in (0, 1):
-        assert ExactLikelihood(TraceSet([opt], g), depth=depth).all_optimal(2.0)
-        assert not ExactLikelihood(TraceSet([opt, bad], g), depth=depth).all_optimal(2.0)
+        assert ExactLikelihood(TraceSet([opt], g), depth=depth).all_optimal(2.0) == (True, 1.0)
+        assert ExactLikelihood(TraceSet([opt, bad], g), depth=depth).all_optimal(2.0) == (
+            False, 0.75)

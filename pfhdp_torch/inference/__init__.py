@@ -7,7 +7,9 @@
   :func:`exact_atom_tracker` for a finite prior;
 - :mod:`.model` — :class:`BetaModel`, the Pyro model over β (LogNormal prior) and θ̂
   (enumerated exactly) with traces in a ``pyro.plate``;
-- :mod:`.fit` — :func:`fit_beta` (MAP, SVI, exact grid) and :class:`FitResult`;
+- :mod:`.likelihood` — :func:`trace_log_likelihood`, log p(recorded human actions | β),
+  differentiable in β (through the tracker too with ``share_beta``);
+- :mod:`.fit` — :func:`fit_beta` (MAP, SVI, exact grid, NUTS) and :class:`FitResult`;
 - :mod:`.datasets` — :func:`load_dataset`: trace files of many games, each trace's model
   resolved by name (docs/datasets.md);
 - :mod:`.exact` — the exact, tracker-free likelihood over packed moves (depth 0,
@@ -25,6 +27,7 @@ from .diff_smc import (
 )
 from .exact import ExactBetaModel, ExactLikelihood, exact_path_applies
 from .fit import METHODS, FitResult, build_beta_model, fit_beta
+from .likelihood import group_log_likelihood, trace_log_likelihood
 from .model import BetaModel, TrackerSettings, human_log_lik
 from .traces import (
     PackedTraces,
@@ -54,9 +57,11 @@ __all__ = [
     "exact_path_applies",
     "exact_atom_tracker",
     "fit_beta",
+    "group_log_likelihood",
     "human_log_lik",
     "load_dataset",
     "read_traces",
+    "trace_log_likelihood",
     "traces_from_result",
     "write_traces",
 ]

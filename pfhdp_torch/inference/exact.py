@@ -183,6 +183,12 @@ class ExactLikelihood:
             logits = bm[:, None, None] * self._q_rows[self._row_of_move]
             logits = logits.masked_fill(~self._valid_a[..., None], -math.inf)
             return torch.log_softmax(logits, 1)  # Eq. 1 at Q⁰ = Q*
+        return self._planner_rows(bm, "log_pi_h")
+
+    def _planner_rows(self, bm: torch.Tensor, field: str) -> torch.Tensor:
+        """Depth ≥ 1: ``field`` (``"log_pi_h"`` or ``"q"``) of the planner's output at every
+        recorded move, ``[move, action_h, theta]`` (−inf past a game's |A_H|, 0 past its
+        |Θ|); one planner call per game, over the visited states (one β) or the moves."""
         pk = self.packed
         AH = self._valid_a.shape[1]
         out = torch.zeros(self.num_moves, AH, self.num_thetas, dtype=self.dtype)
@@ -199,10 +205,10 @@ class ExactLikelihood:
                 (st, pos), b = self._uniq[gi], bm
             # any belief will do: under the exact-path conditions Qᵈ does not depend on it
             belief = g.prior.to(self.dtype).expand(*st.shape, g.num_thetas)
-            lp = planner.evaluate(st, belief, b).log_pi_h  # [*, AH_g, AR_g, Θ_g]
-            lp = lp[pos, :, pk.actions_r[idx]]  # [m, AH_g, Θ_g]
+            x = getattr(planner.evaluate(st, belief, b), field)  # [*, AH_g, AR_g, Θ_g]
+            x = x[pos, :, pk.actions_r[idx]]  # [m, AH_g, Θ_g]
             out = out.index_put((idx[:, None, None], torch.arange(g.num_actions_h)[:, None],
-                                 torch.arange(g.num_thetas)[None, :]), lp)
+                                 torch.arange(g.num_thetas)[None, :]), x)
         return out
 
     def _log_pi_unique(self, beta: torch.Tensor) -> torch.Tensor:
@@ -238,22 +244,36 @@ class ExactLikelihood:
         """p(θ | D_i, β) ``[trace, theta]``."""
         return torch.softmax(table + self.log_prior, -1)
 
-    def all_optimal(self, beta, theta: torch.Tensor | None = None) -> bool:
-        """Every recorded action is optimal (within round-off) under some θ per trace (the
-        known θ̂ where given, ``theta [trace]``) at β: the likelihood then increases
-        without bound in β and the maximum-likelihood β is infinite."""
+    def all_optimal(self, beta, theta: torch.Tensor | None = None) -> tuple[bool, float]:
+        """Is every recorded action optimal at β — Qᵈ of the chosen action within round-off
+        (10³ ulps) of the best — under the known θ̂ (``theta [trace]``) or some θ per trace?
+        Then the likelihood increases without bound in β (the MLE is infinite).
+
+        Returns:
+            ``(flag, fraction of the recorded moves whose action is optimal)`` (for the θ
+            that makes the most of them optimal, per trace).
+        """
         with torch.no_grad():
-            rows = self.log_pi_rows(beta)  # [move, AH, Θ]; log π is monotone in Q
-            chosen = rows.gather(1, self.packed.actions_h[:, None, None].expand(
-                rows.shape[0], 1, rows.shape[2])).squeeze(1)
-            best = rows.amax(1)
-            tol = 1e3 * torch.finfo(rows.dtype).eps * best.abs().clamp_min(1.0)
-            not_opt = (chosen < best - tol).to(rows.dtype)  # [move, Θ]
-            count = torch.zeros(self.num_traces, self.num_thetas, dtype=rows.dtype)
-            per = (count.index_add(0, self._trace_of_move, not_opt) == 0) & self.valid_theta
+            bm = self._beta_moves(beta)
+            if self.depth == 0:
+                q = self._q_rows.masked_fill(~self._valid_u[..., None], -math.inf)
+                q = q[self._row_of_move]  # [move, AH, Θ]
+            else:
+                q = self._planner_rows(bm, "q")
+            chosen = q.gather(1, self.packed.actions_h[:, None, None].expand(
+                q.shape[0], 1, q.shape[2])).squeeze(1)  # [move, Θ]
+            best = q.amax(1)
+            tol = 1e3 * torch.finfo(q.dtype).eps * best.abs().clamp_min(1.0)
+            opt = (chosen >= best - tol).to(q.dtype)
+            n_opt = torch.zeros(self.num_traces, self.num_thetas, dtype=q.dtype).index_add(
+                0, self._trace_of_move, opt)  # [trace, Θ]
+            steps = self.traces.lengths.to(q.dtype)
             if theta is not None:
-                return bool(per.gather(-1, theta[:, None]).all())
-            return bool(per.any(-1).all())
+                n = n_opt.gather(-1, theta[:, None]).squeeze(-1)
+            else:
+                n = n_opt.masked_fill(~self.valid_theta, -1).amax(-1)
+            frac = float(n.sum()) / max(float(steps.sum()), 1.0)
+            return bool((n == steps).all()), frac
 
 
 class ExactBetaModel(BetaModel):
@@ -351,7 +371,7 @@ class ExactBetaModel(BetaModel):
             return torch.nn.functional.one_hot(self.theta, self.lik.num_thetas).to(table.dtype)
         return self.lik.theta_posterior(table)
 
-    def all_optimal(self, beta_trace) -> bool:
+    def all_optimal(self, beta_trace) -> tuple[bool, float]:
         return self.lik.all_optimal(beta_trace, self.theta if self.theta_known else None)
 
     def __call__(self):
