@@ -155,3 +155,24 @@ def test_all_optimal():
         assert ExactLikelihood(TraceSet([opt], g), depth=depth).all_optimal(2.0) == (True, 1.0)
         assert ExactLikelihood(TraceSet([opt, bad], g), depth=depth).all_optimal(2.0) == (
             False, 0.75)
+
+
+def test_trace_log_likelihood_over_many_games_is_the_sum_over_games():
+    from pfhdp_torch import trace_log_likelihood
+    from pfhdp_torch.config import parse_model
+
+    cfgs, games, trs = {}, {}, []
+    for k, lay in enumerate((["#####", "#S.G#", "#####"], ["######", "#S..G#", "######"])):
+        name = f"m{k}"
+        cfgs[name] = parse_model({"name": name, "game": {"env": "maze-v0", "layout": lay,
+                                                         "slip": 0.2},
+                                  "human": {"depth": 1}})
+        games[name] = cfgs[name].build_game(torch.float64)
+        trs += _random_traces(games[name], 3, 4, 20 + k, name)
+    ts = TraceSet(trs, games=games)
+    beta = torch.tensor(1.7, dtype=torch.float64, requires_grad=True)
+    total = trace_log_likelihood(ts, cfgs, beta)
+    parts = sum(trace_log_likelihood(sub, cfgs[k], 1.7) for k, sub in ts.by_game().items())
+    torch.testing.assert_close(total.detach(), parts)
+    total.backward()
+    assert torch.isfinite(beta.grad) and beta.grad != 0
