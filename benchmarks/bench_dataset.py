@@ -216,7 +216,8 @@ def main(argv=None) -> int:
     print(f"dataset: {args.mazes} mazes, {args.people} people, {data['traces_n']} traces, "
           f"{data['moves']} moves in {len(data['traces'])} files "
           f"({time.perf_counter() - t0:.1f} s to generate) under {work}")
-    pfhdp = [sys.executable, "-m", "pfhdp_torch.cli"]
+    script = Path(sys.executable).with_name("pfhdp")  # the installed entry point
+    pfhdp = [str(script)] if script.exists() else [sys.executable, "-m", "pfhdp_torch.cli"]
     runs = {
         "numpy_mle": [sys.executable, __file__, "--numpy-mle", data["models"], *data["traces"]],
         "fit_map": [*pfhdp, "fit-beta", *data["traces"], "--models", data["models"],
