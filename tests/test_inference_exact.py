@@ -79,10 +79,11 @@ def test_why_exact():
         ExactLikelihood(trs, depth=1)
 
 
-@pytest.mark.parametrize("depth", [0, 1, 2])
-def test_eq1_table_matches_brute_force_loop(depth):
-    # |A_R| = 1 so every depth is exact; |Θ| = 2 so θ columns matter
-    g = _random_game(1, AR=1 if depth else 2)
+@pytest.mark.parametrize("depth, AR, TH", [(0, 2, 2), (1, 1, 2), (2, 1, 2), (1, 3, 1),
+                                           (2, 3, 1)])
+def test_eq1_table_matches_brute_force_loop(depth, AR, TH):
+    # exact cases: depth 0; |A_R| = 1 (θ columns matter); |Θ| = 1 (a_R matters)
+    g = _random_game(1, AR=AR, TH=TH)
     trs = _random_traces(g, 4, 5, 2, "g1")
     lik = ExactLikelihood(TraceSet(trs, g), depth=depth)
     for beta in (0.3, 2.0):
