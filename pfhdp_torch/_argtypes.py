@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["finite_float", "positive_float", "positive_int"]
+from ._numerics import MAX_RATIONALITY
+
+__all__ = ["add_run_options", "bounded_float", "finite_float", "positive_float",
+           "positive_int", "rationality", "seed_int"]
+
+#: seeds are 64-bit signed integers (torch generators, CSV and JSON readers all take them)
+SEED_MIN, SEED_MAX = -(1 << 63), (1 << 63) - 1
 
 
 def positive_int(text: str) -> int:
@@ -16,6 +22,18 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def seed_int(text: str) -> int:
+    """An integer in the 64-bit signed range."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer seed, got {text!r}") from None
+    if not SEED_MIN <= v <= SEED_MAX:
+        raise argparse.ArgumentTypeError(
+            f"seeds must lie in [-2**63, 2**63 - 1], got {text!r}")
     return v
 
 
@@ -36,3 +54,35 @@ def finite_float(text: str, what: str = "a finite number") -> float:
     if not math.isfinite(v):
         raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
     return v
+
+
+def bounded_float(lo: float, hi: float, *, open_lo: bool = False, why: str = ""):
+    """A type for a number in [lo, hi] (``(lo, hi]`` with ``open_lo``)."""
+    def parse(text: str) -> float:
+        v = finite_float(text)
+        if v > hi or v < lo or (open_lo and v == lo):
+            left = "(" if open_lo else "["
+            raise argparse.ArgumentTypeError(
+                f"expected a number in {left}{lo:g}, {hi:g}]{why}, got {text!r}")
+        return v
+
+    return parse
+
+
+def rationality(text: str) -> float:
+    """A rationality β: a number in (0, MAX_RATIONALITY]."""
+    v = positive_float(text)
+    if v > MAX_RATIONALITY:
+        raise argparse.ArgumentTypeError(
+            f"β = {text} is too large: above {MAX_RATIONALITY:g} the human is already "
+            f"deterministic and β · Q overflows; give β ≤ {MAX_RATIONALITY:g}")
+    return v
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """``--threads N`` and ``--force``, shared by the subcommands that compute."""
+    parser.add_argument("--threads", type=positive_int, default=None,
+                        help="torch intra-op threads (default: the environment variable "
+                             "PFHDP_NUM_THREADS, else 1 for small workloads)")
+    parser.add_argument("--force", action="store_true",
+                        help="run even when the estimated memory or time is above the limit")

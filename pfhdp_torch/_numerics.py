@@ -7,7 +7,27 @@ import math
 
 import torch
 
-__all__ = ["flush_denormal", "constant_exp"]
+__all__ = ["MAX_RATIONALITY", "constant_exp", "episode_uniforms", "flush_denormal",
+           "tie_tolerance"]
+
+#: largest rationality (β, β_R, λ_R) accepted from files and flags: beyond it a Boltzmann
+#: agent is deterministic to every printed digit, and β · Q overflows float32 near 1e38
+MAX_RATIONALITY = 1e6
+
+#: relative width of a numerical tie in an argmax, in units of the dtype's eps
+TIE_ULPS = 16
+
+
+def tie_tolerance(m: torch.Tensor) -> torch.Tensor:
+    """Entries within this of the maximum ``m`` count as ties in an argmax:
+    ``16 · eps · max(1, |m|)`` (mathematically equal utilities computed in another order
+    differ by a few ulps)."""
+    return (TIE_ULPS * torch.finfo(m.dtype).eps) * m.abs().clamp_min(1.0)
+
+
+def episode_uniforms(generators, dtype) -> torch.Tensor:
+    """One U[0, 1) draw per episode from its own generator, ``[batch]``."""
+    return torch.stack([torch.rand((), generator=g, dtype=dtype) for g in generators])
 
 
 def _denormals_flushed() -> bool:

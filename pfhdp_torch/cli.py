@@ -3,7 +3,10 @@
     pfhdp simulate MODEL [--algo pfhdp] [--steps 200] [--seeds 10] --out DIR
 
 Bad arguments or a malformed model file print one line ``pfhdp: error: …`` and exit
-with code 2; nothing is written then.
+with code 2; nothing is written then. Output paths are checked before the computation;
+every output (including ``--traces``) is staged and renamed into place only at the end.
+Ctrl-C prints one line ``pfhdp: interrupted`` and exits with code 130, leaving no
+half-written file.
 """
 
 from __future__ import annotations
@@ -12,8 +15,10 @@ import argparse
 import sys
 from functools import partial
 
-from ._argtypes import positive_float as _positive_float
+from ._argtypes import add_run_options
 from ._argtypes import positive_int as _positive_int
+from ._argtypes import rationality as _rationality
+from ._argtypes import seed_int as _seed_int
 
 __all__ = ["main"]
 
@@ -35,14 +40,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="interaction steps T (default: the model file's run.steps)")
     s.add_argument("--seeds", type=_positive_int, default=10,
                    help="number of episodes; seeds are seed-start … seed-start+N-1")
-    s.add_argument("--seed-start", type=int, default=0)
-    s.add_argument("--beta", type=_positive_float, default=None,
+    s.add_argument("--seed-start", type=_seed_int, default=0)
+    s.add_argument("--beta", type=_rationality, default=None,
                    help="override the human's rationality β of the model file")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--traces", metavar="FILE", default=None,
                    help="also write the episodes as human traces (.jsonl or .csv, "
                         "docs/traces.md) for pfhdp fit-beta")
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_run_options(s)
     for mod in _command_modules():
         mod.add_parser(sub)
     return p
@@ -66,11 +72,17 @@ def _command_modules():
     return mods
 
 
+_RUN_FILES = ("metrics.csv", "summary.json", "belief.png")
+
+
 def _simulate(args) -> int:
     from tqdm import tqdm
 
+    from ._argtypes import SEED_MAX
     from .config import load_model
+    from .outputs import check_output_dir, check_output_file, refuse_clobber
     from .plotting import plot_curves
+    from .resources import check_limits, estimate_interaction
     from .simulate import (
         build_agents,
         metrics_rows,
@@ -80,11 +92,38 @@ def _simulate(args) -> int:
         write_json,
         write_run,
     )
+    from .threads import configure_threads
 
     cfg = load_model(args.model)
-    agents = build_agents(cfg, algo=args.algo, beta=args.beta)
+    # output paths first: a bad --out or --traces fails now, not after the computation
+    out = check_output_dir(args.out, "--out")
+    traces_path = None
+    if args.traces:
+        traces_path = check_output_file(args.traces, "--traces")
+        refuse_clobber(traces_path, "--traces", {
+            **{f"the run's own output {out / n}": out / n for n in _RUN_FILES},
+            f"the model file {cfg.path}": cfg.path})
     steps = args.steps or cfg.run.steps
+    last = args.seed_start + args.seeds - 1
+    if last > SEED_MAX:
+        raise ValueError(f"--seed-start {args.seed_start} with --seeds {args.seeds} gives "
+                         f"seeds up to {last}, above the largest seed 2**63 - 1")
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    game = cfg.build_game()
+    tracked = args.algo in ("pfhdp", "pfhdp-d0")
+    depth_h = 0 if args.algo == "pfhdp-d0" else cfg.human.depth
+    depth_r = 0 if args.algo == "pfhdp-d0" else cfg.robot_depth
+    where = cfg.path or cfg.name
+    est = estimate_interaction(
+        game, depth_h=depth_h, depth_r=depth_r,
+        num_particles=cfg.tracker.num_particles if tracked else 0,
+        episodes=len(seeds), steps=steps,
+        label={"depth": f"depth ([human]/[robot] depth of {where})",
+               "num_particles": "num_particles ([tracker])", "seeds": "--seeds",
+               "steps": "--steps"})
+    check_limits(est, force=args.force, where=f"pfhdp simulate {cfg.name}")
+    configure_threads(args.threads, numbers_per_step=est.numbers_per_step)
+    agents = build_agents(cfg, algo=args.algo, beta=args.beta, game=game)
     with tqdm(total=steps, desc=f"{cfg.name} {args.algo}", unit="step",
               disable=args.no_progress or None, file=sys.stderr, leave=False) as bar:
         result = simulate(agents, steps=steps, seeds=seeds, progress=bar.update)
@@ -96,18 +135,24 @@ def _simulate(args) -> int:
     label = f"{args.algo} (β={agents.human.beta.item():g})"
     panels = [("b_R(θ̂)", {label: result.belief_true}),
               ("‖b_H(b_R) − b_R‖₂", {label: result.discrepancy})]
-    paths = write_run(args.out, {
-        "metrics.csv": partial(write_csv, rows=rows),
-        "summary.json": partial(write_json, obj=summary),
-        "belief.png": partial(plot_curves, panels=panels,
-                              title=f"{cfg.name}: {len(seeds)} seeds, mean ± s.e."),
-    })
-    if args.traces:
+    extra = {}
+    n_traces = 0
+    if traces_path is not None:
         from .inference.traces import traces_from_result, write_traces
 
         traces = traces_from_result(result, game=agents.game, model=cfg.name,
                                     robot=agents.robot, tracker=agents.tracker)
-        print(f"traces: {write_traces(args.traces, traces)} ({len(traces)} traces)")
+        n_traces = len(traces)
+        fmt = "csv" if traces_path.suffix.lower() == ".csv" else "jsonl"
+        extra[traces_path] = partial(write_traces, traces=traces, format=fmt)
+    paths = write_run(out, {
+        "metrics.csv": partial(write_csv, rows=rows),
+        "summary.json": partial(write_json, obj=summary),
+        "belief.png": partial(plot_curves, panels=panels,
+                              title=f"{cfg.name}: {len(seeds)} seeds, mean ± s.e."),
+    }, extra=extra)
+    if traces_path is not None:
+        print(f"traces: {paths[str(traces_path)]} ({n_traces} traces)")
     fb, fd = summary["final_belief_true"], summary["final_discrepancy"]
     print(f"{cfg.name} {args.algo}: final b_R(θ̂) = {fb['mean']:.3f} ± {fb['se']:.3f}, "
           f"discrepancy = {fd['mean']:.3f} ± {fd['se']:.3f} over {len(seeds)} seeds")
@@ -119,17 +164,20 @@ def _simulate(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     from .errors import PFHDPError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
         if args.command == "simulate":
             return _simulate(args)
         return args.func(args)
+    except KeyboardInterrupt:
+        # every output is staged and renamed only when complete: nothing half-written
+        print("pfhdp: interrupted", file=sys.stderr)
+        return 130
     except (PFHDPError, ValueError, OSError) as exc:
         msg = " ".join(str(exc).split())
         print(f"pfhdp: error: {msg}", file=sys.stderr)
         return 2
-    return 1
 
 
 if __name__ == "__main__":

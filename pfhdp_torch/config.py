@@ -33,12 +33,14 @@ With ``env = "tensors"`` the ``[game]`` section holds the tensors of
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import tomllib
 import torch
 
+from ._numerics import MAX_RATIONALITY
 from .errors import GameValidationError, ModelFileError
 from .game import CIRLGame
 
@@ -48,6 +50,8 @@ __all__ = [
     "RobotConfig",
     "RunConfig",
     "TrackerConfig",
+    "ModelShadowWarning",
+    "is_shipped_model",
     "load_model",
     "models_dir",
     "resolve_model_path",
@@ -100,13 +104,16 @@ class ModelConfig:
         env = params.pop("env")
         try:
             if env == "tensors":
-                game = CIRLGame.from_tensors(name=self.name, dtype=dtype, **_tensor_params(params))
+                game = CIRLGame.from_tensors(name=self.name, dtype=dtype,
+                                             **_tensor_params(params, str(where)))
             else:
                 from .envs import make_game
 
                 game = make_game(env, **params)
                 if dtype is not None:
                     game = game.to(dtype)
+        except ModelFileError:
+            raise
         except (GameValidationError, ValueError, TypeError) as exc:
             raise ModelFileError(f"{where}: [game]: {exc}") from exc
         return game
@@ -143,18 +150,83 @@ def _toml_value(v) -> str:
     return str(v)
 
 
-def _tensor_params(params: dict) -> dict:
+_FLOAT_TENSORS = ("reward", "transition", "initial", "prior", "theta_features")
+_TENSOR_KEYS = (*_FLOAT_TENSORS, "next_state", "terminal", "gamma")
+
+
+def _nested_shape(v, key: str, where: str, path: str = "") -> tuple[int, ...]:
+    """The shape of a rectangular nested list, naming the key and index where it is not."""
+    if not isinstance(v, list):
+        return ()
+    if not v:
+        raise ModelFileError(f"{where}: [game] {key}{path}: empty array")
+    shapes = [_nested_shape(x, key, where, f"{path}[{i}]") for i, x in enumerate(v)]
+    for i, sh in enumerate(shapes):
+        if sh != shapes[0]:
+            raise ModelFileError(
+                f"{where}: [game] {key}: ragged array: {key}{path}[0] has shape "
+                f"{list(shapes[0])} but {key}{path}[{i}] has shape {list(sh)}")
+    return (len(v), *shapes[0])
+
+
+def _leaves(v, path: str = ""):
+    if isinstance(v, list):
+        for i, x in enumerate(v):
+            yield from _leaves(x, f"{path}[{i}]")
+    else:
+        yield path, v
+
+
+def _tensor_params(params: dict, where: str = "<model>") -> dict:
+    """The ``[game]`` arrays of ``env = "tensors"`` as tensors, checked key by key: numbers
+    where numbers belong (no strings, no booleans), integers in ``next_state``, booleans
+    (or 0/1) in ``terminal``, rectangular arrays, a number ``gamma``, no unknown keys.
+
+    Raises:
+        ModelFileError: naming the file, the key and the offending index.
+    """
     out = {}
     for k, v in params.items():
-        if k in ("reward", "transition", "initial", "prior", "theta_features"):
+        if k not in _TENSOR_KEYS:
+            raise ModelFileError(f"{where}: [game] unknown key {k!r} for env = \"tensors\"; "
+                                 f"expected one of {', '.join(_TENSOR_KEYS)}")
+        if k == "gamma":
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ModelFileError(f"{where}: [game] gamma must be a number, got {v!r}")
+            out[k] = float(v)
+            continue
+        if not isinstance(v, list):
+            raise ModelFileError(f"{where}: [game] {k} must be an array, got {v!r}")
+        _nested_shape(v, k, where)
+        for idx, x in _leaves(v):
+            if k == "terminal":
+                ok = isinstance(x, bool) or (isinstance(x, int) and x in (0, 1))
+                want = "true/false (or 0/1)"
+            elif k == "next_state":
+                ok = isinstance(x, int) and not isinstance(x, bool)
+                want = "integer state indices"
+            else:
+                ok = isinstance(x, (int, float)) and not isinstance(x, bool)
+                want = "numbers"
+            if not ok:
+                raise ModelFileError(f"{where}: [game] {k} must hold {want}, got {x!r} at "
+                                     f"{k}{idx}")
+        if k in _FLOAT_TENSORS:
             out[k] = torch.tensor(v, dtype=torch.get_default_dtype())
         elif k == "next_state":
             out[k] = torch.tensor(v, dtype=torch.long)
-        elif k == "terminal":
-            out[k] = torch.tensor(v, dtype=torch.bool)
         else:
-            out[k] = v
+            out[k] = torch.tensor(v, dtype=torch.bool)
     return out
+
+
+class ModelShadowWarning(UserWarning):
+    """A model file in ``./models`` has the name of a shipped model and is used instead."""
+
+
+def is_shipped_model(name: str) -> bool:
+    """Whether ``name`` is the name of a model shipped in :func:`models_dir`."""
+    return (models_dir() / f"{name}.toml").is_file()
 
 
 def models_dir() -> Path:
@@ -165,14 +237,21 @@ def models_dir() -> Path:
 def resolve_model_path(model: str | Path) -> Path:
     """A model file path, or a name looked up in ``./models`` then the shipped ``models/``."""
     p = Path(model)
+    if p.is_dir():
+        raise ModelFileError(f"model {str(p)!r} is a folder, not a model file (.toml)")
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
             raise ModelFileError(f"model file {str(p)!r} does not exist")
         return p
-    for folder in (Path.cwd() / "models", models_dir()):
-        cand = folder / f"{model}.toml"
-        if cand.is_file():
-            return cand
+    shipped = models_dir() / f"{model}.toml"
+    local = Path.cwd() / "models" / f"{model}.toml"
+    if local.is_file():
+        if shipped.is_file() and local.resolve() != shipped.resolve():
+            warnings.warn(f"{local} shadows the shipped model {model!r} ({shipped}); "
+                          "rename it to use the shipped one", ModelShadowWarning, stacklevel=2)
+        return local
+    if shipped.is_file():
+        return shipped
     known = sorted(q.stem for q in models_dir().glob("*.toml"))
     raise ModelFileError(f"no model named {str(model)!r}; known models: {', '.join(known)}")
 
@@ -180,7 +259,8 @@ def resolve_model_path(model: str | Path) -> Path:
 _SECTIONS = {"human": HumanConfig, "robot": RobotConfig, "tracker": TrackerConfig, "run": RunConfig}
 
 
-def _check_number(where, key, v, *, kind, minimum=None, strict=False, allow_none=False):
+def _check_number(where, key, v, *, kind, minimum=None, strict=False, allow_none=False,
+                  maximum=None):
     if v is None and allow_none:
         return v
     if kind is int:
@@ -189,8 +269,12 @@ def _check_number(where, key, v, *, kind, minimum=None, strict=False, allow_none
         ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
     if ok and minimum is not None:
         ok = v > minimum if strict else v >= minimum
+    if ok and maximum is not None:
+        ok = v <= maximum
     if not ok:
         bound = "" if minimum is None else f" {'>' if strict else '≥'} {minimum}"
+        if maximum is not None:
+            bound += f" and ≤ {maximum:g}"
         what = "an integer" if kind is int else "a number"
         raise ModelFileError(f"{where}: {key} must be {what}{bound}, got {v!r}")
     return float(v) if kind is float else v
@@ -204,7 +288,7 @@ def load_model(model: str | Path) -> ModelConfig:
     """
     path = resolve_model_path(model)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError(f"{path}: not valid TOML: {exc}") from exc
     except (OSError, UnicodeDecodeError) as exc:
@@ -239,14 +323,16 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
                 )
         sections[sec] = cls(**raw)
     h, r, t, run = sections["human"], sections["robot"], sections["tracker"], sections["run"]
-    h.beta = _check_number(f"{where}: [human]", "beta", h.beta, kind=float, minimum=0, strict=True)
+    h.beta = _check_number(f"{where}: [human]", "beta", h.beta, kind=float, minimum=0, strict=True,
+                           maximum=MAX_RATIONALITY)
     h.depth = _check_number(f"{where}: [human]", "depth", h.depth, kind=int, minimum=0)
     r.beta_r = _check_number(f"{where}: [robot]", "beta_r", r.beta_r, kind=float, minimum=0,
-                             strict=True, allow_none=True)
+                             strict=True, allow_none=True, maximum=MAX_RATIONALITY)
     r.depth = _check_number(f"{where}: [robot]", "depth", r.depth, kind=int, minimum=0,
                             allow_none=True)
     r.soft_rationality = _check_number(f"{where}: [robot]", "soft_rationality",
-                                       r.soft_rationality, kind=float, minimum=0, strict=True)
+                                       r.soft_rationality, kind=float, minimum=0, strict=True,
+                                       maximum=MAX_RATIONALITY)
     if r.human_model not in ("boltzmann", "rational"):
         raise ModelFileError(
             f"{where}: [robot] human_model must be 'boltzmann' or 'rational', got {r.human_model!r}"

@@ -16,6 +16,8 @@ __all__ = [
     "TraceFileError",
     "RationalityUnidentifiedWarning",
     "FitError",
+    "OutputPathError",
+    "ResourceLimitError",
 ]
 
 
@@ -51,3 +53,13 @@ class RationalityUnidentifiedWarning(UserWarning):
 
 class FitError(PFHDPError, ValueError):
     """Fitting β to traces cannot be set up (inconsistent traces and settings) or failed."""
+
+
+class OutputPathError(PFHDPError, ValueError):
+    """An output path cannot be used (not writable, not a folder, or it would overwrite
+    one of the run's inputs or other outputs); the message names the flag."""
+
+
+class ResourceLimitError(PFHDPError, ValueError):
+    """A run would need more memory or time than the limit; the message names the setting
+    that drives the estimate (``--force`` runs it anyway)."""

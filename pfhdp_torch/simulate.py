@@ -13,20 +13,20 @@ Algorithms (``algo``):
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
+from .agents import Agents
+from .baselines import BUILDERS as _BASELINES
 from .config import ModelConfig
+from .errors import PlanningError
 from .game import CIRLGame
 from .human import BoltzmannHuman
 from .interaction import InteractionResult, run_interaction
 from .metrics import convergence_step, difference_theta, mean_se
+from .outputs import write_outputs
 from .planning import BeliefSpacePlanner, value_iteration
 from .robot import BayesianRobot
 from .tracker import BeliefTracker
@@ -40,17 +40,6 @@ __all__ = [
     "summarize",
     "write_run",
 ]
-
-
-@dataclass
-class Agents:
-    """Everything one algorithm needs to run episodes of a game."""
-
-    game: CIRLGame
-    human: BoltzmannHuman
-    robot: BayesianRobot
-    tracker: BeliefTracker | None
-    human_knows_belief: bool = False
 
 
 def _build(cfg: ModelConfig, game: CIRLGame, *, beta: float | None, depth_h: int,
@@ -83,19 +72,8 @@ ALGOS: dict[str, Callable[..., Agents]] = {
 }
 
 
-def _baseline(name: str) -> Callable[..., Agents]:
-    """The builder of a baseline in :mod:`pfhdp_torch.baselines`, imported on first use."""
-
-    def build(cfg, game, beta):
-        from .baselines import BUILDERS
-
-        return BUILDERS[name](cfg, game, beta)
-
-    return build
-
-
 # The paper's baselines (docs/model.md §4): see pfhdp_torch/baselines/.
-ALGOS.update({name: _baseline(name) for name in ("ecirl", "ecirl-r", "odec-airl")})
+ALGOS.update(_BASELINES)
 
 
 def build_agents(cfg: ModelConfig, *, algo: str = "pfhdp", beta: float | None = None,
@@ -107,11 +85,17 @@ def build_agents(cfg: ModelConfig, *, algo: str = "pfhdp", beta: float | None = 
         algo: one of :data:`ALGOS`.
         beta: overrides the human's β (and β_R unless the file sets ``robot.beta_r``).
         game: reuse an already built game.
+    Raises:
+        PlanningError: naming the model file when its game cannot be planned (e.g. γ = 1
+            without terminal states).
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; choose one of {sorted(ALGOS)}")
     game = cfg.build_game() if game is None else game
-    return ALGOS[algo](cfg, game, beta)
+    try:
+        return ALGOS[algo](cfg, game, beta)
+    except PlanningError as exc:
+        raise PlanningError(f"{cfg.path or cfg.name}: {exc}") from exc
 
 
 def simulate(agents: Agents, *, steps: int, seeds: Sequence[int], progress=None,
@@ -176,30 +160,21 @@ def summarize(result: InteractionResult, *, algo: str, game: CIRLGame) -> dict:
     }
 
 
-def write_run(out: str | Path, files: dict[str, Callable[[Path], None]]) -> dict[str, Path]:
-    """Write output files atomically: each writer fills a temporary file in ``out``'s
-    parent, and only when every writer succeeded are they renamed into ``out``.
+def write_run(out: str | Path, files: dict[str, Callable[[Path], None]], *,
+              extra: dict[str | Path, Callable[[Path], None]] | None = None
+              ) -> dict[str, Path]:
+    """Write output files all or nothing (:func:`pfhdp_torch.outputs.write_outputs`): each
+    writer fills a file in a staging folder beside ``out``, and only when every writer
+    succeeded are they renamed into ``out`` (and the ``extra`` files to their paths).
 
     Args:
         out: the output directory (created if missing).
         files: ``{file name: writer(path)}``.
+        extra: ``{path outside out: writer(path)}``, e.g. the ``--traces`` file.
     Returns:
-        the final paths.
+        the final paths, by file name (and by ``str(path)`` for the extra files).
     """
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        for name, writer in files.items():
-            writer(tmp / name)
-        out.mkdir(exist_ok=True)
-        final = {}
-        for name in files:
-            os.replace(tmp / name, out / name)
-            final[name] = out / name
-        return final
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    return write_outputs(out, files, extra=extra)
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import torch
 
+from ..agents import Agents
 from ..config import ModelConfig
 from ..game import CIRLGame
 from ..human import BoltzmannHuman
@@ -139,8 +140,6 @@ def build_malik_baseline(cfg: ModelConfig, game: CIRLGame, beta: float | None, *
         config: POMCP settings (defaults: :class:`POMCPConfig`).
         qstar: precomputed Q* of ``game``.
     """
-    from ..simulate import Agents
-
     beta_h = cfg.human.beta if beta is None else beta
     beta_r = cfg.robot_beta if (beta is None or cfg.robot.beta_r is not None) else beta
     qstar = value_iteration(game) if qstar is None else qstar

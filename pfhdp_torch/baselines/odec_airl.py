@@ -46,6 +46,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..agents import Agents
 from ..config import ModelConfig
 from ..game import CIRLGame
 from ..human import BoltzmannHuman
@@ -240,8 +241,6 @@ class AIRLRobot(BayesianRobot):
 def build_odec_airl(cfg: ModelConfig, game: CIRLGame, beta: float | None = None, *,
                     config: AIRLConfig | None = None, qstar: torch.Tensor | None = None):
     """Agents of oDec-AIRL: a human acting on her own value function and the AIRL robot."""
-    from ..simulate import Agents
-
     beta_h = cfg.human.beta if beta is None else beta
     beta_r = cfg.robot_beta if (beta is None or cfg.robot.beta_r is not None) else beta
     qstar = value_iteration(game) if qstar is None else qstar

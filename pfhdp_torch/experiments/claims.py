@@ -226,15 +226,15 @@ def evaluate_claims(available: dict[str, list], specs: dict[str, Figure]) -> lis
 
 def write_claims(out: str | Path, claims: list[Claim]) -> None:
     """``DIR/claims.md`` (a Markdown table) and ``DIR/claims.json``."""
-    from .runner import _atomic_write, _json_bytes
+    from ..outputs import atomic_write, json_bytes
 
     out = Path(out)
     lines = ["| # | Fig. | Paper's statement | Measured (mean ± s.e. over seeds) | Rule "
              "| Verdict |", "|---|---|---|---|---|---|"]
     for i, c in enumerate(claims, 1):
         lines.append(f"| {i} | {c.figure} | {c.paper} | {c.measured} | {c.rule} | {c.verdict} |")
-    _atomic_write(out / "claims.md", ("\n".join(lines) + "\n").encode())
-    _atomic_write(out / "claims.json", _json_bytes([asdict(c) for c in claims]))
+    atomic_write(out / "claims.md", ("\n".join(lines) + "\n").encode())
+    atomic_write(out / "claims.json", json_bytes([asdict(c) for c in claims]))
 
 
 def figure_report(out: str | Path, name: str) -> str:

@@ -4,7 +4,9 @@
 
 Writes ``DIR/<figure>/{metrics.csv, summary.json, manifest.json, figure.png}``, the unit
 files under ``DIR/units/`` and the claims table ``DIR/claims.md``. A run that was stopped
-resumes where it stopped when started again with the same arguments.
+resumes where it stopped when started again with the same arguments (finished unit
+files are checked before they are reused). Torch runs single-threaded (byte-identical
+results); ``--force`` skips the memory/time guard.
 """
 
 from __future__ import annotations
@@ -33,15 +35,23 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="tiny sizes (2 seeds, a few steps, two scales) to check the pipeline")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.add_argument("--force", action="store_true",
+                   help="run even when the estimated memory or time is above the limit")
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
-    from .runner import reproduce
+    from ..outputs import check_output_dir
+    from ..resources import check_limits
+    from .runner import estimate_reproduce, reproduce
 
     seeds = args.seeds if args.seeds is not None else (2 if args.smoke else 10)
-    runs = reproduce(args.figure or ["all"], out=args.out, seeds=seeds, smoke=args.smoke,
+    check_output_dir(args.out, "--out")
+    figs = args.figure or ["all"]
+    check_limits(estimate_reproduce(figs, seeds=seeds, smoke=args.smoke), force=args.force,
+                 where="pfhdp reproduce")
+    runs = reproduce(figs, out=args.out, seeds=seeds, smoke=args.smoke,
                      progress=not args.no_progress)
     for name, r in runs.items():
         total = sum(v for v in r.unit_seconds.values() if v is not None)

@@ -15,10 +15,13 @@ Layout of an output folder ``DIR``::
 Resumption (one run per ``DIR`` at a time): a unit's file name carries a hash of
 everything its numbers depend on (the model file, algorithm and its settings, β, steps,
 initial beliefs, seeds, library version), and a unit file is written to a temporary name
-and renamed only when complete. A killed run therefore leaves either a finished unit file
-or none, and the next run skips every unit whose file exists — the same numbers, byte for
-byte, as an uninterrupted run (every episode draws only from its own seeded generator,
-and torch runs single-threaded here so that no reduction depends on the thread count).
+and renamed only when complete, after its SHA-256 (``<unit>-<hash>.sha256``). A killed run
+therefore leaves either a finished unit file or none, and the next run reuses every unit
+whose file is intact — its SHA-256 matches and it holds exactly one row per seed and step,
+seeds in order — and recomputes (with a note on stderr) one that was truncated or edited:
+the same numbers, byte for byte, as an uninterrupted run (every episode draws only from
+its own seeded generator, and torch runs single-threaded here so that no reduction
+depends on the thread count).
 Figure files are rebuilt from the unit files, each also written to a temporary name and
 renamed.
 """
@@ -34,7 +37,6 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
@@ -46,6 +48,7 @@ import torch
 from ..config import ModelConfig, load_model
 from ..game import CIRLGame
 from ..metrics import convergence_step, mean_se
+from ..outputs import atomic_write, json_bytes
 from ..planning import value_iteration
 from ..simulate import build_agents, metrics_rows, simulate
 from .figures import (
@@ -60,18 +63,17 @@ from .figures import (
 __all__ = [
     "FigureRun",
     "UnitData",
+    "estimate_reproduce",
     "load_unit",
     "reproduce",
     "run_unit",
     "unit_path",
     "unit_spec",
+    "verify_unit",
 ]
 
 #: bump when a change of this module changes numbers (invalidates finished units)
 RUNNER_VERSION = 1
-
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)
 
 CSV_COLUMNS = ("model", "beta", "init", "algo", "seed", "step", "theta", "state", "action_r",
                "action_h", "reward", "cumulative_reward", "belief_true", "discrepancy",
@@ -172,20 +174,56 @@ def _csv_text(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path`` and rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+def _digest_path(path: Path) -> Path:
+    return path.with_suffix(".sha256")
+
+
+def _write_unit(path: Path, data: bytes) -> None:
+    """The unit's SHA-256 first, then the unit file (a unit file never lacks its digest)."""
+    digest = hashlib.sha256(data).hexdigest()
+    atomic_write(_digest_path(path), f"{digest}  {path.name}\n".encode())
+    atomic_write(path, data)
+
+
+def verify_unit(path: str | Path, unit: Unit, seeds: Sequence[int]) -> str | None:
+    """Why the unit file ``path`` cannot be reused, or ``None`` when it is intact.
+
+    Intact: its SHA-256 is the one recorded when it was written, its header is
+    :data:`CSV_COLUMNS`, and it holds exactly ``unit.steps`` rows (steps 0 … T−1) for each
+    seed of ``seeds``, in order.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return "missing"
+    digest = _digest_path(path)
     try:
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp creates 0600
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        data = path.read_bytes()
+        recorded = digest.read_text().split()[0] if digest.is_file() else None
+    except (OSError, IndexError, UnicodeDecodeError):
+        recorded = None
+    if recorded is None:
+        return f"its checksum file {digest.name} is missing or unreadable"
+    if hashlib.sha256(data).hexdigest() != recorded:
+        return "its SHA-256 differs from the one recorded when it was written (edited or truncated)"
+    try:
+        rows = list(csv.reader(io.StringIO(data.decode())))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        return f"not a readable CSV ({exc})"
+    if not rows or tuple(rows[0]) != CSV_COLUMNS:
+        return "its header is not the unit columns"
+    body = rows[1:]
+    T = unit.steps
+    if len(body) != len(seeds) * T:
+        return f"{len(body)} rows, expected {len(seeds)} seeds × {T} steps = {len(seeds) * T}"
+    col_seed, col_step = CSV_COLUMNS.index("seed"), CSV_COLUMNS.index("step")
+    try:
+        for i, r in enumerate(body):
+            if len(r) != len(CSV_COLUMNS) or int(r[col_seed]) != int(seeds[i // T]) \
+                    or int(r[col_step]) != i % T:
+                return f"row {i + 2} is not seed {seeds[i // T]}, step {i % T}"
+    except ValueError:
+        return f"row {i + 2} has a malformed seed or step"
+    return None
 
 
 def _remove_stale_temporaries(out: Path) -> None:
@@ -194,10 +232,6 @@ def _remove_stale_temporaries(out: Path) -> None:
         if folder.is_dir():
             for tmp in folder.glob(".*.tmp"):
                 tmp.unlink(missing_ok=True)
-
-
-def _json_bytes(obj) -> bytes:
-    return (json.dumps(obj, indent=2, ensure_ascii=False) + "\n").encode()
 
 
 # ------------------------------------------------------------------ loading
@@ -326,6 +360,35 @@ def _resolve(names: Iterable[str] | str | None) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def estimate_reproduce(names: Iterable[str] | str | None = "all", *,
+                       seeds: int | Sequence[int] = 10, smoke: bool = False):
+    """Memory (the largest unit) and time (all units) of :func:`reproduce`, as a
+    :class:`~pfhdp_torch.resources.Estimate`; settings are named as ``--seeds``."""
+    from ..resources import Estimate, estimate_interaction
+
+    n = seeds if isinstance(seeds, int) else len(list(seeds))
+    specs = figures(smoke=smoke)
+    est, seen, games = Estimate(), set(), {}
+    for name in _resolve(names):
+        for u in specs[name].units:
+            if u in seen:
+                continue
+            seen.add(u)
+            cfg = _unit_config(u)
+            if u.model not in games:
+                games[u.model] = cfg.build_game()
+            d0 = u.algo == "pfhdp-d0"
+            est.merge(estimate_interaction(
+                games[u.model], depth_h=0 if d0 else cfg.human.depth,
+                depth_r=0 if d0 else cfg.robot_depth,
+                num_particles=cfg.tracker.num_particles if u.algo in ("pfhdp", "pfhdp-d0") else 0,
+                episodes=n, steps=u.steps,
+                label={"seeds": "--seeds", "depth": f"depth of {u.model}",
+                       "num_particles": f"num_particles of {u.model}",
+                       "steps": f"steps of Fig. {name}"}))
+    return est
+
+
 def reproduce(
     names: Iterable[str] | str | None = "all",
     *,
@@ -360,6 +423,16 @@ def reproduce(
     _remove_stale_temporaries(out)
     specs = figures(smoke=smoke)
     cache = _GameCache()
+    verified: dict[Path, str | None] = {}  # unit file → why it cannot be reused (None: ok)
+
+    def intact(unit: Unit, path: Path, note: bool = True) -> bool:
+        if path not in verified:
+            verified[path] = verify_unit(path, unit, seed_list)
+            if note and verified[path] not in (None, "missing"):
+                print(f"note: unit file {path} cannot be reused: {verified[path]}; "
+                      "recomputing it", file=sys.stderr)
+        return verified[path] is None
+
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     runs: dict[str, FigureRun] = {}
@@ -368,20 +441,27 @@ def reproduce(
             fig = specs[name]
             t0 = time.perf_counter()
             paths = [unit_path(out, u, seed_list) for u in fig.units]
-            todo = [(u, p) for u, p in zip(fig.units, paths) if not p.exists()]
-            computed, reused = [u for u, _ in todo], [u for u, p in zip(fig.units, paths)
-                                                      if p.exists()]
+            todo, reused = [], []
+            for u, p in zip(fig.units, paths):
+                if intact(u, p):
+                    reused.append(u)
+                else:
+                    todo.append((u, p))
+            computed = [u for u, _ in todo]
             total = sum(u.steps for u, _ in todo)
+            # no bars in logs: tqdm shows them only on a terminal when disable is None
             with tqdm(total=total, desc=f"Fig. {name}", unit="step", file=sys.stderr,
-                      disable=(not progress) or total == 0, leave=True, dynamic_ncols=True) as bar:
+                      disable=True if (not progress or total == 0) else None, leave=True,
+                      dynamic_ncols=True) as bar:
                 for unit, path in todo:
                     bar.set_postfix_str(unit.key, refresh=False)
                     t1 = time.perf_counter()
                     rows = run_unit(unit, seed_list, cache=cache, progress=bar.update)
                     seconds = time.perf_counter() - t1
-                    _atomic_write(path, _csv_text(rows).encode())
-                    _atomic_write(path.with_suffix(".time.json"),
-                                  _json_bytes({"seconds": round(seconds, 3)}))
+                    _write_unit(path, _csv_text(rows).encode())
+                    verified[path] = None
+                    atomic_write(path.with_suffix(".time.json"),
+                                  json_bytes({"seconds": round(seconds, 3)}))
                     if on_unit_done is not None:
                         on_unit_done(unit, path)
             data = [load_unit(p, u) for u, p in zip(fig.units, paths)]
@@ -391,7 +471,7 @@ def reproduce(
                 unit_seconds[u.key] = json.loads(tp.read_text())["seconds"] if tp.exists() else None
             _write_figure(out / name, fig, data, paths, seed_list, smoke, draw_figure)
             seconds = time.perf_counter() - t0
-            _atomic_write(out / name / "timings.json", _json_bytes(
+            atomic_write(out / name / "timings.json", json_bytes(
                 {"units": unit_seconds, "this_run_seconds": round(seconds, 3),
                  "computed_this_run": [u.key for u in computed]}))
             runs[name] = FigureRun(fig, out / name, data, computed, reused, seconds,
@@ -399,7 +479,7 @@ def reproduce(
         available = {}
         for n in FIGURE_NAMES:
             paths = [unit_path(out, u, seed_list) for u in specs[n].units]
-            if all(p.exists() for p in paths):
+            if all(intact(u, p, note=False) for u, p in zip(specs[n].units, paths)):
                 available[n] = [load_unit(p, u) for u, p in zip(specs[n].units, paths)]
         write_claims(out, evaluate_claims(available, specs))
     finally:
@@ -439,9 +519,9 @@ def _write_figure(folder: Path, fig: Figure, data: list[UnitData], paths: list[P
         "git": _git_state(),
         "torch_num_threads": 1,
     }
-    _atomic_write(folder / "metrics.csv", header + b"\n" + body)
-    _atomic_write(folder / "summary.json", _json_bytes([_summarize(d) for d in data]))
-    _atomic_write(folder / "manifest.json", _json_bytes(manifest))
+    atomic_write(folder / "metrics.csv", header + b"\n" + body)
+    atomic_write(folder / "summary.json", json_bytes([_summarize(d) for d in data]))
+    atomic_write(folder / "manifest.json", json_bytes(manifest))
     buf = io.BytesIO()
     draw_figure(fig, data, buf)
-    _atomic_write(folder / "figure.png", buf.getvalue())
+    atomic_write(folder / "figure.png", buf.getvalue())

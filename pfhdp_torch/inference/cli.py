@@ -6,19 +6,34 @@
 Writes ``DIR/fit.json`` (``beta``, ``beta_mean``, ``beta_lo``/``beta_hi`` — the 90%
 interval —, ``theta_posterior`` per trace, diagnostics), ``DIR/posterior.png`` and
 ``DIR/fitted-model.toml`` (the model file with the fitted β, runnable by
-``pfhdp simulate``) atomically; ``--save-model NAME`` also writes ``models/NAME.toml``.
+``pfhdp simulate``) atomically; ``--save-model NAME`` also writes ``models/NAME.toml``
+(never over a shipped model or an existing file), staged with the other outputs.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from functools import partial
 
-from .._argtypes import finite_float as _float
-from .._argtypes import positive_float as _positive_float
+from .._argtypes import add_run_options, bounded_float
 from .._argtypes import positive_int as _positive_int
+from .._numerics import MAX_RATIONALITY
+
+#: fewest grid points of --method grid (the second, refined grid needs a few points per
+#: posterior sd: with 2 the "posterior" is two points and its mean is meaningless)
+MIN_GRID_SIZE = 21
+_LOG_MAX_BETA = math.log(MAX_RATIONALITY)
+
+
+def _grid_size(text: str) -> int:
+    v = _positive_int(text)
+    if v < MIN_GRID_SIZE:
+        raise argparse.ArgumentTypeError(
+            f"--grid-size needs at least {MIN_GRID_SIZE} points, got {text!r}")
+    return v
 
 __all__ = ["add_parser", "run"]
 
@@ -41,24 +56,88 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="one β per person (hierarchical prior; map or svi)")
     p.add_argument("--share-beta", action="store_true",
                    help="the robot's model of the human has the human's β (β_R = β)")
-    p.add_argument("--prior-loc", type=_float, default=0.0,
+    p.add_argument("--prior-loc", type=bounded_float(
+                       -_LOG_MAX_BETA, _LOG_MAX_BETA,
+                       why=f" (log β; β ≤ {MAX_RATIONALITY:g})"), default=0.0,
                    help="μ₀ of the LogNormal(μ₀, σ₀) prior of β (default 0)")
-    p.add_argument("--prior-scale", type=_positive_float, default=1.0,
+    p.add_argument("--prior-scale", type=bounded_float(0, 10, open_lo=True,
+                                                       why=" (sd of log β)"), default=1.0,
                    help="σ₀ of the LogNormal prior of β (default 1)")
     p.add_argument("--steps", type=_positive_int, default=None,
                    help="optimisation steps (default 100 for map, 400 for svi)")
-    p.add_argument("--lr", type=_positive_float, default=None,
+    p.add_argument("--lr", type=bounded_float(0, 1, open_lo=True,
+                                              why=" (Adam's step on log β)"), default=None,
                    help="Adam learning rate (default 0.1 for map, 0.05 for svi)")
     p.add_argument("--num-particles", type=_positive_int, default=None,
                    help="particles of the fit's tracker (default: the traces' N_b)")
-    p.add_argument("--grid-size", type=_positive_int, default=None)
+    p.add_argument("--grid-size", type=_grid_size, default=None,
+                   help=f"grid points (≥ {MIN_GRID_SIZE}; default 201, 41 with --share-beta)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--save-model", metavar="NAME", default=None,
-                   help="also write the fitted model to models/NAME.toml")
+                   help="also write the fitted model to models/NAME.toml (not the name of a "
+                        "shipped model, not over an existing file)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_run_options(p)
     p.set_defaults(func=run)
     return p
+
+
+_FIT_FILES = ("fit.json", "posterior.png", "fitted-model.toml")
+
+
+def _check_save_model(name: str | None):
+    """The path of ``--save-model NAME`` (``./models/NAME.toml``), refused when it would
+    shadow a shipped model or overwrite a file."""
+    from pathlib import Path
+
+    from ..config import is_shipped_model
+    from ..errors import ModelFileError
+    from ..outputs import check_output_file
+
+    if name is None:
+        return None
+    if not name or "/" in name or "\\" in name or name.startswith(".") or name.endswith(".toml"):
+        raise ModelFileError(f"--save-model takes a plain model name, got {name!r}")
+    if is_shipped_model(name):
+        raise ModelFileError(
+            f"--save-model {name!r} is the name of a shipped model: models/{name}.toml in "
+            "this folder would shadow it for every later run here; choose another name")
+    path = Path.cwd() / "models" / f"{name}.toml"
+    if path.exists():
+        raise ModelFileError(f"--save-model {name!r}: {path} already exists; choose another "
+                             "name or remove that file")
+    return check_output_file(path, "--save-model")
+
+
+def _guard(args, cfg, game, traces) -> float:
+    """Refuse fits above the memory/time limits (unless --force); numbers per step."""
+    from ..resources import check_limits, estimate_fit
+
+    def recorded(section, key):
+        vals = [getattr(t, section).get(key) for t in traces]
+        vals = [v for v in vals if v is not None]
+        return max(vals) if vals else None
+
+    depth_r, n = recorded("robot", "depth"), recorded("tracker", "num_particles")
+    label_d = "robot.depth (trace metadata)" if depth_r is not None else "depth (model file)"
+    depth_r = cfg.robot_depth if depth_r is None else int(depth_r)
+    if args.num_particles is not None:
+        n, label_n = args.num_particles, "--num-particles"
+    elif n is not None:
+        label_n = "tracker.num_particles (trace metadata)"
+    else:
+        n, label_n = cfg.tracker.num_particles, "num_particles (model file)"
+    if args.method == "grid":
+        passes = 2 * (args.grid_size or (41 if args.share_beta else 201))
+    else:
+        passes = args.steps or {"map": 100, "svi": 400}.get(args.method, 500)
+    est = estimate_fit(game, depth_h=cfg.human.depth, depth_r=depth_r, num_particles=int(n),
+                       traces=len(traces), steps=int(traces.lengths.max()), passes=passes,
+                       keep_graph=args.method != "grid",
+                       label={"depth": label_d, "num_particles": label_n})
+    check_limits(est, force=args.force, where=f"pfhdp fit-beta ({args.method})")
+    return est.numbers_per_step
 
 
 def run(args) -> int:
@@ -66,20 +145,27 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from ..config import load_model
-    from ..errors import ModelFileError, RationalityUnidentifiedWarning
+    from ..errors import PlanningError, RationalityUnidentifiedWarning
+    from ..outputs import check_output_dir, refuse_clobber
     from ..simulate import write_json, write_run
+    from ..threads import configure_threads
     from .fit import fit_beta
     from .traces import read_traces
 
     if args.method == "grid" and args.per_person:
         raise ValueError("--method grid fits one β for all traces; it cannot be combined "
                          "with --per-person")
-    if args.save_model is not None and (not args.save_model or "/" in args.save_model
-                                        or args.save_model.startswith(".")):
-        raise ModelFileError(f"--save-model takes a plain model name, got {args.save_model!r}")
+    out = check_output_dir(args.out, "--out")
+    save_path = _check_save_model(args.save_model)
     cfg = load_model(args.model)
+    inputs = {f"the trace file {args.traces}": args.traces, f"the model file {cfg.path}": cfg.path}
+    for name in _FIT_FILES:
+        refuse_clobber(out / name, "--out", inputs)
+    if save_path is not None:
+        refuse_clobber(save_path, "--save-model", inputs)
     game = cfg.build_game()
     traces = read_traces(args.traces, game, model_name=cfg.name)
+    configure_threads(args.threads, numbers_per_step=_guard(args, cfg, game, traces))
     lr = args.lr or (0.1 if args.method == "map" else 0.05)
     with tqdm(total=1, desc=f"fit-beta {args.method}", unit="step", file=sys.stderr,
               disable=args.no_progress or None, leave=False) as bar:
@@ -93,24 +179,31 @@ def run(args) -> int:
 
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RationalityUnidentifiedWarning)
-            result = fit_beta(traces, cfg, method=args.method, theta_known=args.theta_known,
-                              per_person=args.per_person, share_beta=args.share_beta,
-                              prior_loc=args.prior_loc, prior_scale=args.prior_scale,
-                              num_steps=args.steps, lr=lr, num_particles=args.num_particles,
-                              grid_size=args.grid_size, seed=args.seed, progress=progress)
+            try:
+                result = fit_beta(traces, cfg, method=args.method,
+                                  theta_known=args.theta_known, per_person=args.per_person,
+                                  share_beta=args.share_beta, prior_loc=args.prior_loc,
+                                  prior_scale=args.prior_scale, num_steps=args.steps, lr=lr,
+                                  num_particles=args.num_particles, grid_size=args.grid_size,
+                                  seed=args.seed, progress=progress)
+            except PlanningError as exc:
+                raise PlanningError(f"{cfg.path or cfg.name}: {exc}") from exc
     for w in caught:
         if not issubclass(w.category, RationalityUnidentifiedWarning):
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     summary = result.summary()
     summary.update({"traces": str(args.traces), "model_file": str(cfg.path or cfg.name)})
     fitted = result.to_model_config(cfg, name=args.save_model or f"{cfg.name}-fit")
-    paths = write_run(args.out, {
+    header = (f"# fitted by pfhdp fit-beta ({result.method}): β = {result.beta:.6g}, "
+              f"90% interval [{result.beta_lo:.6g}, {result.beta_hi:.6g}]\n")
+    extra = {}
+    if save_path is not None:
+        extra[save_path] = lambda p: p.write_text(header + fitted.to_toml())
+    paths = write_run(out, {
         "fit.json": partial(write_json, obj=summary),
         "posterior.png": lambda p: result.plot(p),
         "fitted-model.toml": lambda p: p.write_text(fitted.to_toml()),
-    })
-    if args.save_model:
-        saved = result.save_model(name=args.save_model, cfg=cfg)
+    }, extra=extra)
     print(f"{cfg.name}: β = {result.beta:.4g} (90% interval {result.beta_lo:.4g} – "
           f"{result.beta_hi:.4g}, {args.method}) from {len(traces)} traces, "
           f"{int(traces.lengths.sum())} steps in {result.seconds:.1f} s")
@@ -118,6 +211,6 @@ def run(args) -> int:
         print(f"note: {note}")
     print(f"wrote {paths['fit.json']}, {paths['fitted-model.toml']}")
     print(f"plot: {paths['posterior.png']}")
-    if args.save_model:
-        print(f"model: {saved} (pfhdp simulate {args.save_model} …)")
+    if save_path is not None:
+        print(f"model: {save_path} (pfhdp simulate {args.save_model} …)")
     return 0

@@ -27,8 +27,10 @@ from pathlib import Path
 
 import torch
 
+from .._numerics import MAX_RATIONALITY
 from ..errors import TraceFileError
 from ..game import CIRLGame
+from ..outputs import file_mode
 from ..tracker import BeliefTracker
 
 __all__ = [
@@ -474,10 +476,16 @@ def _validate(rows: list[_Row], metas: dict, game: CIRLGame, problems: _Problems
         if hm is not None and hm not in ("boltzmann", "rational"):
             problems.add(meta.lines["robot.human_model"], "robot.human_model",
                          f"must be 'boltzmann' or 'rational', got {hm!r}")
-        for key in ("robot.beta_r", "robot.soft_rationality", "tracker.num_particles"):
+        for key in ("robot.beta_r", "robot.soft_rationality", "tracker.num_particles",
+                    "tracker.jitter_floor"):
             v = vals.get(key)
             if v is not None and not v > 0:
                 problems.add(meta.lines[key], key, f"must be > 0, got {v}")
+        for key in ("robot.beta_r", "robot.soft_rationality"):
+            v = vals.get(key)
+            if v is not None and v > MAX_RATIONALITY:
+                problems.add(meta.lines[key], key, f"must be ≤ {MAX_RATIONALITY:g} (a "
+                             f"deterministic agent; larger values overflow), got {v:g}")
         for key in ("robot.depth", "tracker.kappa", "tracker.prior_concentration"):
             v = vals.get(key)
             if v is not None and v < 0:
@@ -577,7 +585,7 @@ def read_traces(path: str | Path, game: CIRLGame, *, model_name: str | None = No
     if fmt not in ("jsonl", "csv"):
         raise TraceFileError(f"{path}: format must be 'jsonl' or 'csv', got {fmt!r}")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a BOM (Excel's "CSV UTF-8") is fine
     except FileNotFoundError:
         raise TraceFileError(f"trace file {str(path)!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -683,6 +691,7 @@ def write_traces(path: str | Path, traces: Sequence[Trace] | TraceSet, *,
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, file_mode())  # like the other outputs (mkstemp creates 0600)
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
         os.replace(tmp, path)

@@ -1,0 +1,201 @@
+"""Writing outputs without losing anything.
+
+- :func:`atomic_write`: one file, written to a temporary file beside it and renamed into
+  place (readers never see a half-written file; an interrupted write leaves the old file).
+- :func:`write_outputs`: a set of files (the files of an output folder and files elsewhere,
+  e.g. ``pfhdp simulate --traces FILE``) written together: every writer fills a file in one
+  staging folder, and only when all of them succeeded are they renamed into place. A
+  failed or interrupted run therefore writes none of them.
+- :func:`check_output_dir`, :func:`check_output_file`, :func:`refuse_clobber`: checks run
+  *before* a long computation, so that an unusable output path fails at once, naming its
+  flag, instead of after the work is done.
+
+Files are created with mode ``0666 & ~umask`` (0644 under the usual umask), like any file
+``open()`` creates; ``tempfile`` alone would leave them 0600.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+from .errors import OutputPathError
+
+__all__ = [
+    "atomic_write",
+    "json_bytes",
+    "check_output_dir",
+    "check_output_file",
+    "file_mode",
+    "refuse_clobber",
+    "write_outputs",
+]
+
+
+def file_mode() -> int:
+    """``0666 & ~umask``: the mode ``open()`` gives a new file."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def atomic_write(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path`` and rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.chmod(tmp, file_mode())  # mkstemp creates 0600
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def json_bytes(obj) -> bytes:
+    """``obj`` as indented UTF-8 JSON with a final newline."""
+    import json
+
+    return (json.dumps(obj, indent=2, ensure_ascii=False) + "\n").encode()
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _probe(folder: Path, flag: str, shown: Path) -> None:
+    """Create and delete a file in ``folder`` (``os.access`` says yes to root everywhere)."""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".pfhdp-probe.", dir=folder)
+    except OSError as exc:
+        raise OutputPathError(
+            f"{flag} {str(shown)!r}: cannot write into {str(folder)!r}: "
+            f"{exc.strerror or exc}") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def check_output_dir(out: str | Path, flag: str = "--out") -> Path:
+    """Check that ``out`` can be an output folder (it is one, or it can be created).
+
+    Raises:
+        OutputPathError: naming ``flag`` and the problem.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputPathError(f"{flag} {str(out)!r} exists and is not a folder")
+    base = _nearest_existing(out if out.exists() else out.parent)
+    if not base.is_dir():
+        raise OutputPathError(f"{flag} {str(out)!r}: {str(base)!r} is not a folder")
+    _probe(base, flag, out)
+    if out.is_dir() and base != out:
+        _probe(out, flag, out)
+    return out
+
+
+def check_output_file(path: str | Path, flag: str) -> Path:
+    """Check that the file ``path`` can be written (created or replaced).
+
+    Raises:
+        OutputPathError: naming ``flag`` and the problem.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{flag} {str(path)!r} is a folder; give a file name")
+    base = _nearest_existing(path.parent)
+    if not base.is_dir():
+        raise OutputPathError(f"{flag} {str(path)!r}: {str(base)!r} is not a folder")
+    _probe(base, flag, path)
+    return path
+
+
+def refuse_clobber(path: str | Path, flag: str, protected: Mapping[str, str | Path | None]
+                   ) -> None:
+    """Refuse an output ``path`` that is one of the ``protected`` files.
+
+    Args:
+        path: the output file of ``flag``.
+        protected: ``{description: path}`` of the run's other outputs and its inputs
+            (``None`` entries are skipped).
+    Raises:
+        OutputPathError: naming ``flag`` and the file it would overwrite.
+    """
+    mine = Path(path).resolve()
+    for what, other in protected.items():
+        if other is not None and Path(other).resolve() == mine:
+            raise OutputPathError(f"{flag} {str(path)!r} would overwrite {what}; "
+                                  "choose another file")
+
+
+def _move(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.replace(src, dst)
+    except OSError as exc:
+        if exc.errno != errno.EXDEV:
+            raise
+        # another file system: copy beside the target, then rename there
+        fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
+        os.close(fd)
+        try:
+            shutil.copyfile(src, tmp)
+            os.chmod(tmp, file_mode())
+            os.replace(tmp, dst)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+def write_outputs(out: str | Path | None, files: Mapping[str, Callable[[Path], None]], *,
+                  extra: Mapping[str | Path, Callable[[Path], None]] | None = None
+                  ) -> dict[str, Path]:
+    """Write a set of output files all or nothing.
+
+    Every writer ``writer(path)`` fills its file inside one staging folder (beside ``out``);
+    only when every writer has succeeded are the files renamed into place: first those of
+    ``out``, then the ``extra`` ones. An exception (or Ctrl-C) before that leaves nothing.
+
+    Args:
+        out: the output folder (created if missing), or ``None`` when there are only
+            ``extra`` files.
+        files: ``{file name in out: writer}``.
+        extra: ``{path anywhere: writer}``.
+    Returns:
+        ``{file name or str(extra path): final path}``.
+    """
+    extra = {Path(p): w for p, w in (extra or {}).items()}
+    anchor = Path(out) if out is not None else next(iter(extra), Path("."))
+    anchor.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{anchor.name}.tmp-", dir=anchor.parent))
+    try:
+        staged: list[tuple[Path, Path, str]] = []
+        for name, writer in files.items():
+            writer(stage / name)
+            staged.append((stage / name, Path(out) / name, name))
+        for i, (path, writer) in enumerate(extra.items()):
+            tmp = stage / f"extra-{i}-{path.name}"
+            writer(tmp)
+            staged.append((tmp, path, str(path)))
+        mode = file_mode()
+        for tmp, _, _ in staged:
+            os.chmod(tmp, mode)
+        if out is not None:
+            Path(out).mkdir(parents=True, exist_ok=True)
+        final = {}
+        for tmp, dst, key in staged:
+            _move(tmp, dst)
+            final[key] = dst
+        return final
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)

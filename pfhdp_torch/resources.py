@@ -1,0 +1,235 @@
+"""Memory and time a run will need, estimated before it starts (resource guards).
+
+The cost of PFHDP is dominated by the belief-space recursion (docs/model.md §2.3): with
+B = |A_H| · |A_R| · K joint actions and successors per state, one evaluation at depth
+d ≥ 1 of one belief holds about B^d · (|A_R| + |Θ|) numbers (the robot's next-action
+utilities and the successor values at the deepest level), a few times over. One
+interaction step evaluates E · (N_b + 1) beliefs at the robot's depth (the particles and
+b_R, fused) and E at the human's; the final policy evaluates |S| · E beliefs; the per-step
+metric rows of ``pfhdp simulate`` take about 1 kB each (E · T rows).
+
+The estimates are deliberately simple and conservative (measured on ChefWorld and
+GridWorld: ≈ 0.6 kB per row, 0.6–3.5 · 10⁸ recursion numbers per second on one core);
+they exist to refuse runs that cannot finish — depth 5, 10⁵ seeds, 10⁸ particles — with
+a message that names the setting, not to predict run times. ``--force`` skips the guard.
+
+Limits: half of the machine's physical memory and 12 hours, or the environment variables
+``PFHDP_MEMORY_LIMIT_GB`` and ``PFHDP_TIME_LIMIT_H``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+from .errors import ResourceLimitError
+
+__all__ = [
+    "Estimate",
+    "check_limits",
+    "estimate_fit",
+    "estimate_interaction",
+    "memory_limit",
+    "time_limit",
+]
+
+_BYTES_PER_ROW = 1000.0  # a metrics row (dict of 13 fields) plus its share of the lists
+_RATE = 1e8  # recursion numbers per second (conservative; measured 0.6–3.5e8 on one core)
+_STEP_OVERHEAD_S = 2e-3  # Python and dispatch overhead of one interaction step
+_COPIES = 3  # live tensors of the size of the deepest level (utilities, values, Q)
+
+
+@dataclass
+class Estimate:
+    """Estimated peak memory (bytes) and run time (seconds), with what drives them.
+
+    Attributes:
+        memory: peak bytes.
+        seconds: run time.
+        memory_drivers: ``[(setting, bytes)]``, the terms of the memory estimate.
+        time_drivers: ``[(setting, seconds)]``.
+        numbers_per_step: numbers one step touches (drives the thread count).
+    """
+
+    memory: float = 0.0
+    seconds: float = 0.0
+    memory_drivers: list[tuple[str, float]] = field(default_factory=list)
+    time_drivers: list[tuple[str, float]] = field(default_factory=list)
+    numbers_per_step: float = 0.0
+
+    def add_memory(self, what: str, nbytes: float) -> None:
+        self.memory += nbytes
+        self.memory_drivers.append((what, nbytes))
+
+    def add_time(self, what: str, seconds: float) -> None:
+        self.seconds += seconds
+        self.time_drivers.append((what, seconds))
+
+    def merge(self, other: Estimate, *, sequential: bool = True) -> None:
+        """Add the time of ``other``; memory is the larger peak when ``sequential``."""
+        if sequential:
+            if other.memory > self.memory:
+                self.memory, self.memory_drivers = other.memory, list(other.memory_drivers)
+        else:
+            self.memory += other.memory
+            self.memory_drivers += other.memory_drivers
+        self.seconds += other.seconds
+        self.time_drivers += other.time_drivers
+        self.numbers_per_step = max(self.numbers_per_step, other.numbers_per_step)
+
+
+def _per_belief(game, depth: int) -> float:
+    """Numbers held to evaluate one belief at ``depth`` (module docstring)."""
+    AH, AR, TH = game.num_actions_h, game.num_actions_r, game.num_thetas
+    K = int(game.next_state.shape[-1])
+    if depth == 0:
+        return float(AH * AR * TH)
+    return float(AH * AR * K) ** depth * (AR + TH) * _COPIES
+
+
+def _itemsize(game) -> int:
+    return game.reward.element_size()
+
+
+def estimate_interaction(game, *, depth_h: int, depth_r: int, num_particles: int,
+                         episodes: int, steps: int, rows: bool = True,
+                         label: dict[str, str] | None = None) -> Estimate:
+    """Memory and time of ``run_interaction`` (and, with ``rows``, its metric rows).
+
+    Args:
+        game: the game; depth_h, depth_r: the human's and the robot's depth.
+        num_particles: N_b of the human's tracker (0: no tracker).
+        episodes: E, the batch of seeds; steps: T.
+        rows: count the per-step metric rows of ``pfhdp simulate``.
+        label: how to name the settings in messages, keys ``depth``, ``num_particles``,
+            ``seeds``, ``steps`` (defaults: the bare names).
+    """
+    name = {"depth": "depth", "num_particles": "num_particles", "seeds": "seeds",
+            "steps": "steps", **(label or {})}
+    est = Estimate()
+    size = _itemsize(game)
+    E, N, S = episodes, num_particles, game.num_states
+    robot = E * (N + 1) * _per_belief(game, depth_r)
+    human = E * _per_belief(game, depth_h)
+    policy = S * E * _per_belief(game, depth_r)
+    d = max(depth_h, depth_r)
+    est.add_memory(f"{name['depth']} = {d} with {name['num_particles']} = {N} and "
+                   f"{name['seeds']} = {E}", max(robot + human, policy) * size)
+    TH = game.num_thetas
+    est.add_memory(f"{name['seeds']} = {E} × {name['steps']} = {steps} (records)",
+                   E * (steps + 1) * (2 * TH + 8) * 8.0)
+    if rows:
+        est.add_memory(f"{name['seeds']} = {E} × {name['steps']} = {steps} (metric rows)",
+                       E * steps * _BYTES_PER_ROW)
+    est.add_time(f"{name['depth']} = {d}, {name['num_particles']} = {N}, "
+                 f"{name['seeds']} = {E}, {name['steps']} = {steps}",
+                 steps * ((robot + human) / _RATE + _STEP_OVERHEAD_S) + policy / _RATE)
+    est.numbers_per_step = robot + human
+    return est
+
+
+def estimate_fit(game, *, depth_h: int, depth_r: int, num_particles: int, traces: int,
+                 steps: int, passes: int, keep_graph: bool,
+                 label: dict[str, str] | None = None) -> Estimate:
+    """Memory and time of fitting β to ``traces`` traces of ``steps`` steps.
+
+    Args:
+        passes: likelihood evaluations (optimisation steps, or grid points).
+        keep_graph: gradient methods keep every step's tensors for the backward pass.
+    """
+    name = {"depth": "depth", "num_particles": "num_particles", "traces": "traces",
+            **(label or {})}
+    est = Estimate()
+    size = _itemsize(game)
+    per_step = traces * ((num_particles + 1) * _per_belief(game, depth_r)
+                         + _per_belief(game, depth_h))
+    held = per_step * (steps if keep_graph else 1)
+    d = max(depth_h, depth_r)
+    est.add_memory(f"{name['depth']} = {d} with {name['num_particles']} = {num_particles} "
+                   f"and {traces} {name['traces']} of up to {steps} steps", held * size)
+    factor = 3.0 if keep_graph else 1.0  # backward pass
+    est.add_time(f"{name['depth']} = {d}, {name['num_particles']} = {num_particles}, "
+                 f"{passes} passes over {traces} traces",
+                 passes * steps * (factor * per_step / _RATE + _STEP_OVERHEAD_S))
+    est.numbers_per_step = per_step
+    return est
+
+
+def _physical_memory() -> float | None:
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory_limit() -> float:
+    """Bytes: ``PFHDP_MEMORY_LIMIT_GB`` or half of the physical memory (8 GB if unknown)."""
+    env = os.environ.get("PFHDP_MEMORY_LIMIT_GB")
+    if env:
+        try:
+            v = float(env)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v > 0):
+            raise ResourceLimitError(
+                f"PFHDP_MEMORY_LIMIT_GB must be a positive number of GB, got {env!r}")
+        return v * 1e9
+    phys = _physical_memory()
+    return 0.5 * phys if phys else 8e9
+
+
+def time_limit() -> float:
+    """Seconds: ``PFHDP_TIME_LIMIT_H`` hours, or 12 hours."""
+    env = os.environ.get("PFHDP_TIME_LIMIT_H")
+    if env:
+        try:
+            v = float(env)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v > 0):
+            raise ResourceLimitError(
+                f"PFHDP_TIME_LIMIT_H must be a positive number of hours, got {env!r}")
+        return v * 3600.0
+    return 12 * 3600.0
+
+
+def _fmt_bytes(b: float) -> str:
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if b >= scale:
+            return f"{b / scale:.3g} {unit}"
+    return f"{b / 1e3:.3g} kB"
+
+
+def _fmt_seconds(s: float) -> str:
+    if s >= 86400 * 365:
+        return f"{s / (86400 * 365):.3g} years"
+    if s >= 86400:
+        return f"{s / 86400:.3g} days"
+    if s >= 3600:
+        return f"{s / 3600:.3g} hours"
+    return f"{s:.3g} s"
+
+
+def check_limits(est: Estimate, *, force: bool = False, where: str = "this run") -> None:
+    """Refuse ``est`` above :func:`memory_limit` or :func:`time_limit` unless ``force``.
+
+    Raises:
+        ResourceLimitError: naming the setting that drives the estimate, the estimate and
+            the limit.
+    """
+    if force:
+        return
+    mem, secs = memory_limit(), time_limit()
+    if est.memory > mem:
+        what = max(est.memory_drivers, key=lambda x: x[1])[0]
+        raise ResourceLimitError(
+            f"{where} needs about {_fmt_bytes(est.memory)} of memory, mostly for {what}; "
+            f"the limit is {_fmt_bytes(mem)} (PFHDP_MEMORY_LIMIT_GB). Lower that setting, "
+            "or pass --force to run anyway")
+    if est.seconds > secs:
+        what = max(est.time_drivers, key=lambda x: x[1])[0]
+        raise ResourceLimitError(
+            f"{where} would take about {_fmt_seconds(est.seconds)} ({what}); the limit is "
+            f"{_fmt_seconds(secs)} (PFHDP_TIME_LIMIT_H). Lower that setting, or pass "
+            "--force to run anyway")
