@@ -1,0 +1,467 @@
+"""The command line under hostile-but-fair use: outputs that must not be clobbered or
+half-written, checks before the computation, Ctrl-C, resource guards, thread counts and
+one-line messages for bad input (each naming the flag, file, line or key)."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from pfhdp_torch import ModelFileError, PlanningError, load_model, read_traces
+from pfhdp_torch.cli import main
+from pfhdp_torch.config import ModelShadowWarning, parse_model
+
+SMALL = ["--steps", "6", "--seeds", "2", "--no-progress"]
+
+
+def _err(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("pfhdp: error:"), err
+    return err[0]
+
+
+def _run_cli(*args, cwd, env=None):
+    return subprocess.run([sys.executable, "-m", "pfhdp_torch.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, env=env)
+
+
+@pytest.fixture(scope="module")
+def traces_file(tmp_path_factory):
+    d = tmp_path_factory.mktemp("traces")
+    assert main(["simulate", "chefworld-4x3", "--steps", "12", "--seeds", "2", "--no-progress",
+                 "--out", str(d / "sim"), "--traces", str(d / "t.jsonl")]) == 0
+    return d / "t.jsonl"
+
+
+# ------------------------------------------------------------- A: data loss
+@pytest.mark.parametrize("target", ["metrics.csv", "summary.json", "belief.png"])
+def test_traces_over_the_runs_own_output_is_refused(tmp_path, capsys, target):
+    out = tmp_path / "run"
+    rc = main(["simulate", "chefworld-4x3", *SMALL, "--out", str(out),
+               "--traces", str(out / target)])
+    assert rc == 2
+    msg = _err(capsys)
+    assert "--traces" in msg and "would overwrite the run's own output" in msg
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_traces_over_the_model_file_is_refused(tmp_path, capsys):
+    model = tmp_path / "m.toml"
+    model.write_text(load_model("chefworld-4x3").to_toml())
+    before = model.read_bytes()
+    assert main(["simulate", str(model), *SMALL, "--out", str(tmp_path / "run"),
+                 "--traces", str(model)]) == 2
+    assert "--traces" in _err(capsys) and model.read_bytes() == before
+    assert not (tmp_path / "run").exists()
+
+
+def test_unwritable_traces_fail_before_computing_and_leave_nothing(tmp_path, capsys,
+                                                                  monkeypatch):
+    calls = []
+    monkeypatch.setattr(sys.modules["pfhdp_torch.simulate"], "run_interaction",
+                        lambda **kw: calls.append(kw) or pytest.fail("computed"))
+    out = tmp_path / "run"
+    assert main(["simulate", "chefworld-4x3", *SMALL, "--out", str(out),
+                 "--traces", "/proc/x.jsonl"]) == 2
+    assert "--traces '/proc/x.jsonl': cannot write" in _err(capsys)
+    assert not out.exists() and not calls
+    (tmp_path / "folder").mkdir()
+    assert main(["simulate", "chefworld-4x3", *SMALL, "--out", str(out),
+                 "--traces", str(tmp_path / "folder")]) == 2
+    assert "is a folder" in _err(capsys)
+
+
+def test_failed_traces_write_leaves_nothing_in_out(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("pfhdp_torch.inference.traces.write_traces", boom)
+    assert main(["simulate", "chefworld-4x3", *SMALL, "--out", str(out),
+                 "--traces", str(tmp_path / "t.jsonl")]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no out, no staging folder
+
+
+def test_out_problems_are_reported_first(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sys.modules["pfhdp_torch.simulate"], "run_interaction",
+                        lambda **kw: pytest.fail("computed"))
+    f = tmp_path / "file"
+    f.write_text("x")
+    # an existing file as --out, even with a depth that the resource guard would refuse
+    assert main(["simulate", "chefworld-4x3", *SMALL, "--out", str(f)]) == 2
+    assert "exists and is not a folder" in _err(capsys)
+    assert main(["simulate", "chefworld-4x3", *SMALL, "--out", str(f / "sub")]) == 2
+    assert "--out" in _err(capsys)
+    assert main(["simulate", "chefworld-4x3", *SMALL, "--out", "/proc/nope/run"]) == 2
+    assert "--out '/proc/nope/run': cannot write" in _err(capsys)
+
+
+def test_trace_and_output_files_are_0644(tmp_path):
+    old = os.umask(0o022)
+    try:
+        out = tmp_path / "run"
+        assert main(["simulate", "chefworld-4x3", *SMALL, "--out", str(out),
+                     "--traces", str(tmp_path / "t.csv")]) == 0
+    finally:
+        os.umask(old)
+    for p in [tmp_path / "t.csv", *out.iterdir()]:
+        assert stat.S_IMODE(p.stat().st_mode) == 0o644, p
+
+
+def test_save_model_never_shadows_a_shipped_model(tmp_path, capsys, monkeypatch, traces_file):
+    monkeypatch.chdir(tmp_path)
+    args = ["fit-beta", str(traces_file), "--model", "chefworld-4x3", "--method", "grid",
+            "--grid-size", "21", "--no-progress"]
+    assert main([*args, "--out", "fit", "--save-model", "chefworld-4x3"]) == 2
+    assert "shipped model" in _err(capsys)
+    assert not (tmp_path / "models").exists() and not (tmp_path / "fit").exists()
+    assert main([*args, "--out", "fit", "--save-model", "mine"]) == 0
+    saved = tmp_path / "models" / "mine.toml"
+    assert saved.is_file() and (tmp_path / "fit" / "fit.json").is_file()
+    capsys.readouterr()
+    before = saved.read_bytes()
+    assert main([*args, "--out", "fit2", "--save-model", "mine"]) == 2  # no overwrite
+    assert "already exists" in _err(capsys) and saved.read_bytes() == before
+    assert not (tmp_path / "fit2").exists()
+
+
+def test_a_local_model_shadowing_a_shipped_one_warns(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "models").mkdir()
+    cfg = load_model("chefworld-4x3")
+    cfg.human.beta = 0.44
+    (tmp_path / "models" / "chefworld-4x3.toml").write_text(cfg.to_toml())
+    with pytest.warns(ModelShadowWarning, match="shadows the shipped model"):
+        assert load_model("chefworld-4x3").human.beta == 0.44
+
+
+def test_reproduce_recomputes_damaged_unit_files(tmp_path, capsys):
+    from pfhdp_torch.experiments import reproduce
+
+    out = tmp_path / "r"
+    first = reproduce(["4b"], out=out, seeds=2, smoke=True, progress=False)
+    units = sorted((out / "units").glob("*.csv"))
+    assert len(units) == 4
+    good = {p: p.read_bytes() for p in units}
+    lines = units[0].read_text().splitlines(keepends=True)
+    T = first["4b"].data[0]["belief_true"].shape[1]
+    units[0].write_text("".join(lines[:1 + T]))  # one seed's rows removed
+    units[1].write_bytes(good[units[1]][:-40])  # truncated
+    units[2].write_text(good[units[2]].decode().replace(",0,", ",1,", 1))  # edited
+    capsys.readouterr()
+    again = reproduce(["4b"], out=out, seeds=2, smoke=True, progress=False)
+    err = capsys.readouterr().err
+    assert len(again["4b"].computed) == 3 and len(again["4b"].reused) == 1
+    assert err.count("cannot be reused") == 3 and "recomputing" in err
+    for p, data in good.items():  # recomputed byte for byte
+        assert p.read_bytes() == data
+    summary = json.loads((out / "4b" / "summary.json").read_text())
+    assert all(u["seeds"] == 2 for u in summary)
+
+
+@pytest.mark.parametrize("size, ok", [("1", False), ("2", False), ("20", False), ("21", True)])
+def test_grid_size_lower_bound(tmp_path, traces_file, size, ok):
+    proc = _run_cli("fit-beta", str(traces_file), "--model", "chefworld-4x3", "--method",
+                    "grid", "--grid-size", size, "--out", "o", "--no-progress", cwd=tmp_path)
+    if ok:
+        assert proc.returncode == 0, proc.stderr
+    else:
+        assert proc.returncode == 2 and "--grid-size needs at least 21 points" in proc.stderr
+        assert proc.stderr.count("\n") == 1 and not (tmp_path / "o").exists()
+
+
+TENSORS = {"reward": [[[[1.0, 0.0]], [[0.0, 1.0]]], [[[0.0, 0.0]], [[0.0, 0.0]]]],
+           "next_state": [[[1], [1]], [[1], [1]]], "terminal": [False, True], "gamma": 0.9}
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"next_state": [[[1.7], [1]], [[1], [1]]]},
+     r"next_state must hold integer state indices, got 1.7 at next_state\[0\]\[0\]\[0\]"),
+    ({"terminal": [0, 2]}, r"terminal must hold true/false \(or 0/1\), got 2 at terminal\[1\]"),
+    ({"gamma": "0.9"}, r"gamma must be a number, got '0.9'"),
+    ({"rewrd": [1.0]}, r"unknown key 'rewrd' for env = \"tensors\""),
+    ({"reward": [[[[1.0, 0.0]], [[0.0]]], [[[0.0, 0.0]], [[0.0, 0.0]]]]},
+     r"reward: ragged array: reward\[0\]\[0\] has shape \[1, 2\] but reward\[0\]\[1\] "
+     r"has shape \[1, 1\]"),
+    ({"reward": [[[["a", 0.0]], [[0.0, 1.0]]], [[[0.0, 0.0]], [[0.0, 0.0]]]]},
+     r"reward must hold numbers, got 'a' at reward\[0\]\[0\]\[0\]\[0\]"),
+    ({"reward": [[[[True, 0.0]], [[0.0, 1.0]]], [[[0.0, 0.0]], [[0.0, 0.0]]]]},
+     r"reward must hold numbers, got True"),
+])
+def test_tensor_model_files_reject_and_name_the_key(change, match):
+    game = {"env": "tensors", **TENSORS, **change}
+    with pytest.raises(ModelFileError, match=match):
+        parse_model({"game": game}, path=Path("bad.toml")).build_game()
+
+
+def test_tensor_model_file_error_on_the_command_line(tmp_path):
+    (tmp_path / "bad.toml").write_text(
+        '[game]\nenv = "tensors"\nreward = [[[[1.0]]]]\nnext_state = [[[0.5]]]\n')
+    proc = _run_cli("simulate", "bad.toml", "--out", "o", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "bad.toml: [game] next_state must hold integer state indices" in proc.stderr
+
+
+def test_gamma_one_without_terminal_names_the_file(tmp_path, capsys):
+    p = tmp_path / "loop.toml"
+    p.write_text('[game]\nenv = "tensors"\nreward = [[[[1.0]]], [[[0.0]]]]\n'
+                 'next_state = [[[0]], [[1]]]\nterminal = [false, true]\ngamma = 1.0\n')
+    with pytest.raises(PlanningError, match="loop.toml"):
+        from pfhdp_torch import build_agents
+        build_agents(load_model(p))
+    assert main(["simulate", str(p), *SMALL, "--out", str(tmp_path / "o")]) == 2
+    assert f"{p}: " in _err(capsys)
+
+
+# ------------------------------------------------------------- B: Ctrl-C
+def _interrupted(args, cwd, wait_for: bytes, timeout=180):
+    """Run the CLI with stderr on a terminal (progress bars on), send SIGINT once
+    ``wait_for`` appeared there, return (exit code, terminal text)."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    # a terminal of 24 × 120 (tqdm draws nothing on a terminal of width 0)
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))
+    proc = subprocess.Popen([sys.executable, "-m", "pfhdp_torch.cli", *args], cwd=cwd,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    buf = b""
+
+    def read(wait):
+        nonlocal buf
+        r, _, _ = select.select([master], [], [], wait)
+        if r:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # EIO: no writer on the terminal (yet, or any more)
+                time.sleep(0.1)
+                return False
+            buf += chunk
+            return bool(chunk)
+        return True
+
+    deadline = time.time() + timeout
+    while wait_for not in buf and time.time() < deadline and proc.poll() is None:
+        read(0.2)
+    assert wait_for in buf, buf[-2000:]
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=120)
+    while read(0.2) and proc.poll() is None:
+        pass
+    while read(0.1):
+        pass
+    os.close(master)
+    return proc.returncode, buf.decode(errors="replace")
+
+
+def _one_line(text: str) -> None:
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text, text[-3000:]
+    lines = [ln.split("\r")[-1].strip() for ln in text.replace("\r\n", "\n").split("\n")]
+    lines = [ln for ln in lines if ln and "|" not in ln]  # progress bars contain '|'
+    assert lines == ["pfhdp: interrupted"], lines
+
+
+def test_ctrl_c_in_simulate(tmp_path):
+    rc, text = _interrupted(["simulate", "chefworld-4x3", "--steps", "100000", "--seeds", "2",
+                             "--out", "run", "--traces", "t.jsonl"], tmp_path, b"step")
+    assert rc == 130
+    _one_line(text)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_in_fit_beta(tmp_path, traces_file):
+    rc, text = _interrupted(["fit-beta", str(traces_file), "--model", "chefworld-4x3",
+                             "--method", "map", "--steps", "100000", "--out", "fit"],
+                            tmp_path, b"fit-beta map")
+    assert rc == 130
+    _one_line(text)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_in_reproduce_keeps_only_whole_units(tmp_path):
+    from pfhdp_torch.experiments import figures, unit_path
+    from pfhdp_torch.experiments.runner import verify_unit
+
+    rc, text = _interrupted(["reproduce", "--figure", "2a", "--seeds", "2", "--out", "r"],
+                            tmp_path, b"Fig. 2a")
+    assert rc == 130
+    _one_line(text)
+    out = tmp_path / "r"
+    assert not list(out.rglob("*.tmp")) and not (out / "2a" / "metrics.csv").exists()
+    for u in figures()["2a"].units:  # whatever was written is complete
+        p = unit_path(out, u, [0, 1])
+        assert verify_unit(p, u, [0, 1]) in (None, "missing")
+
+
+# ------------------------------------------------------------- C: resources
+def test_depth_five_is_refused_before_starting(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sys.modules["pfhdp_torch.simulate"], "run_interaction",
+                        lambda **kw: pytest.fail("computed"))
+    p = tmp_path / "deep.toml"
+    cfg = load_model("chefworld-10x6")
+    cfg.human.depth = 5
+    p.write_text(cfg.to_toml())
+    assert main(["simulate", str(p), *SMALL, "--out", str(tmp_path / "o")]) == 2
+    msg = _err(capsys)
+    assert "of memory, mostly for depth ([human]/[robot] depth of" in msg and "= 5" in msg
+    assert "--force" in msg and "TB" in msg
+
+
+def test_many_seeds_are_refused_naming_the_flag(tmp_path, capsys):
+    assert main(["simulate", "chefworld-4x3", "--seeds", "100000", "--no-progress",
+                 "--out", str(tmp_path / "o")]) == 2
+    msg = _err(capsys)
+    assert "of memory, mostly for" in msg and "--seeds = 100000" in msg and "GB" in msg
+    assert main(["reproduce", "--figure", "2a", "--seeds", "100000", "--out",
+                 str(tmp_path / "r"), "--no-progress"]) == 2
+    assert "pfhdp reproduce needs about" in _err(capsys)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "r").exists()
+
+
+def test_force_overrides_the_guard(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", "1e-6")
+    args = ["simulate", "chefworld-4x3", *SMALL, "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    assert "the limit is 1 kB" in _err(capsys)
+    assert main([*args, "--force"]) == 0
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", "lots")
+    assert main(args) == 2
+    assert "PFHDP_MEMORY_LIMIT_GB must be a positive number" in _err(capsys)
+
+
+@pytest.mark.parametrize("section, key, value, name", [
+    ("tracker", "num_particles", 100000000, "tracker.num_particles (trace metadata) = 100000000"),
+    ("robot", "depth", 30, "robot.depth (trace metadata) = 30"),
+])
+def test_trace_metadata_that_cannot_run_is_refused(tmp_path, capsys, traces_file, section,
+                                                   key, value, name):
+    lines = []
+    for line in traces_file.read_text().splitlines():
+        rec = json.loads(line)
+        if rec["record"] == "trace":
+            rec.setdefault(section, {})[key] = value
+        lines.append(json.dumps(rec))
+    p = tmp_path / "big.jsonl"
+    p.write_text("\n".join(lines) + "\n")
+    assert main(["fit-beta", str(p), "--model", "chefworld-4x3", "--out", str(tmp_path / "f"),
+                 "--no-progress"]) == 2
+    msg = _err(capsys)
+    assert "pfhdp fit-beta (map)" in msg and name.replace(" = ", "") in msg.replace(" = ", "")
+
+
+# ------------------------------------------------------------- D: messages
+@pytest.mark.parametrize("args, match", [
+    (["--beta", "1e38"], "β = 1e38 is too large"),
+    (["--seed-start", "18446744073709551615"], "seeds must lie in [-2**63, 2**63 - 1]"),
+    (["--seed-start", "9223372036854775807"], "--seed-start 9223372036854775807 with --seeds 2"),
+    (["--threads", "0"], "expected a positive integer"),
+])
+def test_simulate_flag_messages(tmp_path, args, match):
+    proc = _run_cli("simulate", "chefworld-4x3", "--steps", "3", "--seeds", "2", *args,
+                    "--out", "o", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.startswith("pfhdp: error:") and match in proc.stderr
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--lr", "1e6"], "argument --lr: expected a number in (0, 1]"),
+    (["--prior-loc", "1e300"], "argument --prior-loc: expected a number in [-13.8155"),
+    (["--prior-scale", "1e300"], "argument --prior-scale: expected a number in (0, 10]"),
+])
+def test_fit_flag_messages(tmp_path, traces_file, args, match):
+    proc = _run_cli("fit-beta", str(traces_file), "--model", "chefworld-4x3", *args,
+                    "--out", "o", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert match in proc.stderr and not (tmp_path / "o").exists()
+
+
+def test_model_beta_bound_in_files(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text('[game]\nenv = "chefworld-v0"\n[human]\nbeta = 1e38\n')
+    with pytest.raises(ModelFileError, match=r"\[human\]: beta must be a number > 0 and ≤ 1e\+06"):
+        load_model(p)
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("tracker", {"jitter_floor": 0.0}, "tracker.jitter_floor: must be > 0, got 0.0"),
+    ("robot", {"beta_r": 1e300}, "robot.beta_r: must be ≤ 1e+06"),
+])
+def test_trace_settings_errors_name_file_and_line(tmp_path, traces_file, key, value, match):
+    lines = traces_file.read_text().splitlines()
+    rec = json.loads(lines[0])
+    assert rec["record"] == "trace"
+    rec[key].update(value)
+    lines[0] = json.dumps(rec)
+    p = tmp_path / "t.jsonl"
+    p.write_text("\n".join(lines) + "\n")
+    game = load_model("chefworld-4x3").build_game()
+    with pytest.raises(ValueError, match=rf"{p}:1: {match}"):
+        read_traces(p, game)
+
+
+@pytest.mark.parametrize("fmt", ["jsonl", "csv"])
+def test_utf8_bom_is_accepted(tmp_path, traces_file, fmt):
+    from pfhdp_torch import write_traces
+
+    game = load_model("chefworld-4x3").build_game()
+    ts = read_traces(traces_file, game)
+    plain = write_traces(tmp_path / f"plain.{fmt}", ts)
+    bom = tmp_path / f"bom.{fmt}"
+    bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    again = read_traces(bom, game)
+    assert again.ids == ts.ids
+    assert all(torch.equal(a.actions_h, b.actions_h) for a, b in zip(again, ts))
+
+
+def test_a_directory_as_model_path(tmp_path):
+    (tmp_path / "mdl").mkdir()
+    proc = _run_cli("simulate", "mdl", "--out", "o", cwd=tmp_path)
+    assert proc.returncode == 2 and "'mdl' is a folder, not a model file" in proc.stderr
+
+
+def test_no_progress_bars_in_logs(tmp_path):
+    proc = _run_cli("reproduce", "--figure", "4b", "--smoke", "--out", "r", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "Fig. 4b" not in proc.stderr and "%|" not in proc.stderr
+    proc = _run_cli("simulate", "chefworld-4x3", "--steps", "3", "--seeds", "1", "--out", "o",
+                    cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stderr == ""
+
+
+# ------------------------------------------------------------- E: threads
+def test_thread_count_flag_env_and_default(tmp_path, monkeypatch, capsys):
+    from pfhdp_torch import threads
+
+    before = torch.get_num_threads()
+    try:
+        monkeypatch.delenv(threads.ENV_VAR, raising=False)
+        assert threads.choose_num_threads(1e6, default=8) == 1
+        assert threads.choose_num_threads(1e9, default=8) == 8
+        args = ["simulate", "chefworld-4x3", *SMALL, "--out", str(tmp_path / "o")]
+        assert main(args) == 0 and torch.get_num_threads() == 1  # small workload
+        assert main([*args, "--threads", "2"]) == 0 and torch.get_num_threads() == 2
+        monkeypatch.setenv(threads.ENV_VAR, "3")
+        assert main(args) == 0 and torch.get_num_threads() == 3
+        assert main([*args, "--threads", "1"]) == 0 and torch.get_num_threads() == 1
+        monkeypatch.setenv(threads.ENV_VAR, "zero")
+        capsys.readouterr()
+        assert main(args) == 2
+        assert "PFHDP_NUM_THREADS must be a positive integer, got 'zero'" in _err(capsys)
+    finally:
+        torch.set_num_threads(before)
