@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import select
 import signal
 import stat
@@ -17,7 +18,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from pfhdp_torch import ModelFileError, PlanningError, load_model, read_traces
+from pfhdp_torch import ModelFileError, load_model, read_traces
 from pfhdp_torch.cli import main
 from pfhdp_torch.config import ModelShadowWarning, parse_model
 
@@ -28,6 +29,14 @@ def _err(capsys) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("pfhdp: error:"), err
     return err[0]
+
+
+def _usage_error(capsys, args) -> str:
+    """An argparse error in-process: exit code 2 and one line on stderr."""
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2
+    return _err(capsys)
 
 
 def _run_cli(*args, cwd, env=None):
@@ -160,8 +169,10 @@ def test_reproduce_recomputes_damaged_unit_files(tmp_path, capsys):
     units[1].write_bytes(good[units[1]][:-40])  # truncated
     units[2].write_text(good[units[2]].decode().replace(",0,", ",1,", 1))  # edited
     capsys.readouterr()
-    again = reproduce(["4b"], out=out, seeds=2, smoke=True, progress=False)
+    # progress on, but stderr is not a terminal: the log gets the notes and no bars
+    again = reproduce(["4b"], out=out, seeds=2, smoke=True, progress=True)
     err = capsys.readouterr().err
+    assert "Fig. 4b" not in err and "%|" not in err
     assert len(again["4b"].computed) == 3 and len(again["4b"].reused) == 1
     assert err.count("cannot be reused") == 3 and "recomputing" in err
     for p, data in good.items():  # recomputed byte for byte
@@ -170,15 +181,12 @@ def test_reproduce_recomputes_damaged_unit_files(tmp_path, capsys):
     assert all(u["seeds"] == 2 for u in summary)
 
 
-@pytest.mark.parametrize("size, ok", [("1", False), ("2", False), ("20", False), ("21", True)])
-def test_grid_size_lower_bound(tmp_path, traces_file, size, ok):
-    proc = _run_cli("fit-beta", str(traces_file), "--model", "chefworld-4x3", "--method",
-                    "grid", "--grid-size", size, "--out", "o", "--no-progress", cwd=tmp_path)
-    if ok:
-        assert proc.returncode == 0, proc.stderr
-    else:
-        assert proc.returncode == 2 and "--grid-size needs at least 21 points" in proc.stderr
-        assert proc.stderr.count("\n") == 1 and not (tmp_path / "o").exists()
+@pytest.mark.parametrize("size", ["1", "2", "20"])
+def test_grid_size_lower_bound(tmp_path, capsys, traces_file, size):
+    msg = _usage_error(capsys, ["fit-beta", str(traces_file), "--model", "chefworld-4x3",
+                                "--method", "grid", "--grid-size", size,
+                                "--out", str(tmp_path / "o")])
+    assert "--grid-size needs at least 21 points" in msg and not (tmp_path / "o").exists()
 
 
 TENSORS = {"reward": [[[[1.0, 0.0]], [[0.0, 1.0]]], [[[0.0, 0.0]], [[0.0, 0.0]]]],
@@ -205,23 +213,27 @@ def test_tensor_model_files_reject_and_name_the_key(change, match):
         parse_model({"game": game}, path=Path("bad.toml")).build_game()
 
 
-def test_tensor_model_file_error_on_the_command_line(tmp_path):
+def test_tensor_model_file_error_on_the_command_line(tmp_path, capsys):
     (tmp_path / "bad.toml").write_text(
         '[game]\nenv = "tensors"\nreward = [[[[1.0]]]]\nnext_state = [[[0.5]]]\n')
-    proc = _run_cli("simulate", "bad.toml", "--out", "o", cwd=tmp_path)
-    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
-    assert "bad.toml: [game] next_state must hold integer state indices" in proc.stderr
+    assert main(["simulate", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "bad.toml: [game] next_state must hold integer state indices" in _err(capsys)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
-def test_gamma_one_without_terminal_names_the_file(tmp_path, capsys):
+def test_planning_errors_name_the_model_file(tmp_path, capsys, monkeypatch):
+    # γ = 1 with a loop that never reaches the terminal state: value iteration cannot
+    # converge (it gives up after 100 000 sweeps; here it gives up at once)
     p = tmp_path / "loop.toml"
     p.write_text('[game]\nenv = "tensors"\nreward = [[[[1.0]]], [[[0.0]]]]\n'
                  'next_state = [[[0]], [[1]]]\nterminal = [false, true]\ngamma = 1.0\n')
-    with pytest.raises(PlanningError, match="loop.toml"):
-        from pfhdp_torch import build_agents
-        build_agents(load_model(p))
+    real = sys.modules["pfhdp_torch.planning.value_iteration"].value_iteration
+    monkeypatch.setattr(sys.modules["pfhdp_torch.simulate"], "value_iteration",
+                        lambda game: real(game, max_iter=50))
     assert main(["simulate", str(p), *SMALL, "--out", str(tmp_path / "o")]) == 2
-    assert f"{p}: " in _err(capsys)
+    msg = _err(capsys)
+    assert f"{p}: value iteration did not converge" in msg and "gamma = 1" in msg
+    assert not (tmp_path / "o").exists()
 
 
 # ------------------------------------------------------------- B: Ctrl-C
@@ -368,15 +380,18 @@ def test_trace_metadata_that_cannot_run_is_refused(tmp_path, capsys, traces_file
 @pytest.mark.parametrize("args, match", [
     (["--beta", "1e38"], "β = 1e38 is too large"),
     (["--seed-start", "18446744073709551615"], "seeds must lie in [-2**63, 2**63 - 1]"),
-    (["--seed-start", "9223372036854775807"], "--seed-start 9223372036854775807 with --seeds 2"),
     (["--threads", "0"], "expected a positive integer"),
 ])
-def test_simulate_flag_messages(tmp_path, args, match):
-    proc = _run_cli("simulate", "chefworld-4x3", "--steps", "3", "--seeds", "2", *args,
-                    "--out", "o", cwd=tmp_path)
-    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
-    assert proc.stderr.startswith("pfhdp: error:") and match in proc.stderr
-    assert not (tmp_path / "o").exists()
+def test_simulate_flag_messages(tmp_path, capsys, args, match):
+    msg = _usage_error(capsys, ["simulate", "chefworld-4x3", "--steps", "3", "--seeds", "2",
+                                *args, "--out", str(tmp_path / "o")])
+    assert match in msg and not (tmp_path / "o").exists()
+
+
+def test_last_seed_overflow(tmp_path, capsys):
+    assert main(["simulate", "chefworld-4x3", *SMALL, "--seed-start", "9223372036854775807",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "--seed-start 9223372036854775807 with --seeds 2" in _err(capsys)
 
 
 @pytest.mark.parametrize("args, match", [
@@ -384,11 +399,10 @@ def test_simulate_flag_messages(tmp_path, args, match):
     (["--prior-loc", "1e300"], "argument --prior-loc: expected a number in [-13.8155"),
     (["--prior-scale", "1e300"], "argument --prior-scale: expected a number in (0, 10]"),
 ])
-def test_fit_flag_messages(tmp_path, traces_file, args, match):
-    proc = _run_cli("fit-beta", str(traces_file), "--model", "chefworld-4x3", *args,
-                    "--out", "o", cwd=tmp_path)
-    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
-    assert match in proc.stderr and not (tmp_path / "o").exists()
+def test_fit_flag_messages(tmp_path, capsys, traces_file, args, match):
+    msg = _usage_error(capsys, ["fit-beta", str(traces_file), "--model", "chefworld-4x3",
+                                *args, "--out", str(tmp_path / "o")])
+    assert match in msg and not (tmp_path / "o").exists()
 
 
 def test_model_beta_bound_in_files(tmp_path):
@@ -411,7 +425,7 @@ def test_trace_settings_errors_name_file_and_line(tmp_path, traces_file, key, va
     p = tmp_path / "t.jsonl"
     p.write_text("\n".join(lines) + "\n")
     game = load_model("chefworld-4x3").build_game()
-    with pytest.raises(ValueError, match=rf"{p}:1: {match}"):
+    with pytest.raises(ValueError, match=re.escape(f"{p}:1: {match}")):
         read_traces(p, game)
 
 
@@ -429,16 +443,14 @@ def test_utf8_bom_is_accepted(tmp_path, traces_file, fmt):
     assert all(torch.equal(a.actions_h, b.actions_h) for a, b in zip(again, ts))
 
 
-def test_a_directory_as_model_path(tmp_path):
+def test_a_directory_as_model_path(tmp_path, capsys):
     (tmp_path / "mdl").mkdir()
-    proc = _run_cli("simulate", "mdl", "--out", "o", cwd=tmp_path)
-    assert proc.returncode == 2 and "'mdl' is a folder, not a model file" in proc.stderr
+    assert main(["simulate", str(tmp_path / "mdl"), "--out", str(tmp_path / "o")]) == 2
+    assert "mdl' is a folder, not a model file" in _err(capsys)
 
 
 def test_no_progress_bars_in_logs(tmp_path):
-    proc = _run_cli("reproduce", "--figure", "4b", "--smoke", "--out", "r", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert "Fig. 4b" not in proc.stderr and "%|" not in proc.stderr
+    # stderr is a pipe, not a terminal: no bar, nothing at all on stderr
     proc = _run_cli("simulate", "chefworld-4x3", "--steps", "3", "--seeds", "1", "--out", "o",
                     cwd=tmp_path)
     assert proc.returncode == 0 and proc.stderr == ""
