@@ -1,6 +1,6 @@
 """Tests of the PFHDP interaction loop (Algorithm 1) and the final policy (Eqs. 16–18):
-record shapes, simplex constraints, the step order of docs/model.md §2.5 replayed against the
-robot's own act/update, seeding (same seed → same episode, alone or inside a batch),
+record shapes, simplex constraints, the step order of docs/model.md §2.5 replayed with the
+naive reference recursion (Eq. 4 action and Eq. 6 update computed independently), seeding (same seed → same episode, alone or inside a batch),
 θ̂ drawn from the prior, the oracle human and bad arguments."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from reference.naive import random_game_arrays
+from reference.naive import NaiveBeliefQ, NaiveGame, naive_value_iteration, random_game_arrays
 
 from pfhdp_torch.game import CIRLGame
 from pfhdp_torch.human import BoltzmannHuman
@@ -83,21 +83,30 @@ def test_beliefs_are_on_the_simplex(episode):
 
 
 def test_steps_follow_algorithm_1(episode):
-    # Replay every step with the robot's own act/update and the game's tables.
+    # Replay every step with the naive reference recursion (tests/reference/naive.py), not
+    # the robot's own act/update: a_R = robotᵈ(s, b_R) (Eq. 4) and
+    # b_R' ∝ π_Hᵈ(a_H | s, b_R, a_R, θ) b_R (Eq. 6), d = 1, β_R = 2.
     game, agents, res = episode
-    robot = agents["robot"]
+    arrays = random_game_arrays(31, S, AH, AR, TH, kind="deterministic", terminal=(3,))
+    ngame = NaiveGame.from_arrays(**arrays)
+    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 2.0)
     for t in range(res.state.shape[1]):
         s, b = res.state[:, t], res.belief_r[:, t]
         a_r, a_h = res.action_r[:, t], res.action_h[:, t]
-        assert torch.equal(a_r, robot.act(s, b))  # 1. Eq. 4 at b_R⁽ᵗ⁾
+        for e in range(s.shape[0]):
+            se, be = int(s[e]), tuple(b[e].tolist())
+            assert int(a_r[e]) == naive.robot(1, se, be)  # 1. Eq. 4 at b_R⁽ᵗ⁾
+            want = naive.update(1, be, se, int(a_r[e]), int(a_h[e]))  # 5. Eq. 6
+            torch.testing.assert_close(res.belief_r[e, t + 1], torch.tensor(want, dtype=F64),
+                                       rtol=0, atol=1e-9)
         r = game.reward[s, a_h, a_r, res.theta].masked_fill(game.terminal[s], 0.0)
         torch.testing.assert_close(res.reward[:, t], r, rtol=0, atol=0)  # 4.
         nxt = game.next_state[s, a_h, a_r, 0]
         expect_next = res.state[:, t + 1] if t + 1 < res.state.shape[1] else res.final_state
         assert torch.equal(nxt, expect_next)
-        torch.testing.assert_close(res.belief_r[:, t + 1], robot.update(b, s, a_r, a_h),
-                                   rtol=0, atol=1e-12)  # 5. Eq. 6
     assert (res.reward[game.terminal[res.state]] == 0).all()
+    # the replay is not vacuous: the robot's belief moved
+    assert (res.belief_r[:, -1] - res.belief_r[:, 0]).abs().max() > 0.05
 
 
 def test_same_seed_same_episode():
