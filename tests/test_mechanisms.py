@@ -187,16 +187,23 @@ def _claims_world(agree: bool):
         belief = 0.9 - 0.2 * r
         if flip and u.algo in ("odec-airl", "ecirl"):  # ECIRL above oDec-AIRL
             belief = 0.9 - 0.2 * (5 - r)
-        diff = 0.3 + r if not flip else 3.3 - r  # PFHDP smallest / largest
+        diff = 0.3 + r  # PFHDP smallest, ECIRL largest …
+        if flip and u.algo == "ecirl":
+            diff = 0.5  # … but not ECIRL when not agree (so "and" matters)
         if u.model in CHEF_MODELS:
-            best = "pfhdp" if agree else "odec-airl"
-            reward = 10.0 - r if u.algo != "ecirl" or agree else 20.0
+            # not agree: PFHDP is the best at N = 8, M = 5 only (so "at both" fails)
+            best = "pfhdp" if agree or u.model == "chefworld-8x5" else "odec-airl"
+            # not agree: ECIRL is the highest at N = 4, M = 3 only (so "every scale" fails)
+            reward = 20.0 if flip and u.algo == "ecirl" and u.model == CHEF_MODELS[0] \
+                else 10.0 - r
             if u.model in ("chefworld-8x5", "chefworld-10x6") and u.algo == best:
                 reward = 30.0
         else:
             scale = GRID_MODELS.index(u.model)
-            # rising with the scale when not agree; against the Difference order then too
-            reward = (100.0 - 10 * r) * (1 - 0.1 * scale if agree else 1 + 0.1 * scale)
+            # falling with the scale, except PFHDP's when not agree (so "every algorithm"
+            # fails); not agree, the Difference order above is against this reward order
+            rising = flip and u.algo == "pfhdp"
+            reward = (100.0 - 10 * r) * (1 + 0.1 * scale if rising else 1 - 0.1 * scale)
         disc = torch.zeros(T, dtype=F64)
         if u.beta is not None:  # the ablation: convergence speed by β
             tau = {10.0: 2.0, 5.0: 6.0, 1.0: 25.0, 0.5: 1.0}[u.beta]
