@@ -23,6 +23,7 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_step.py
+	$(BIN)/python benchmarks/bench_threads.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check pfhdp_torch tests benchmarks

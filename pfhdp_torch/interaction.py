@@ -26,11 +26,11 @@ from typing import NamedTuple
 import torch
 
 from . import metrics
-from ._numerics import flush_denormal
+from ._numerics import episode_uniforms, flush_denormal
 from .human import BoltzmannHuman, sample_categorical
 from .planning import first_argmax
 from .robot import BayesianRobot
-from .tracker import BeliefTracker, _uniforms
+from .tracker import BeliefTracker
 
 __all__ = [
     "InteractionResult",
@@ -156,12 +156,12 @@ def interaction_step(
         b_h = tracker.observe(state, a_r)  # 2. Eqs. 10–15
         ess = tracker.ess
     log_pi_h = human.log_policy(state, b_h, a_r, theta)  # 3. Eq. 1
-    a_h = sample_categorical(log_pi_h, _uniforms(generators, log_pi_h.dtype))
+    a_h = sample_categorical(log_pi_h, episode_uniforms(generators, log_pi_h.dtype))
     r = game.reward[state, a_h, a_r, theta]  # 4. (zero at terminal states)
-    if robot.planner._has_terminal:
+    if robot.planner.has_terminal:
         r = r.masked_fill(game.terminal[state], 0.0)
     # a deterministic game needs no draw for its transition
-    u = None if game.is_deterministic else _uniforms(generators, game.dtype)
+    u = None if game.is_deterministic else episode_uniforms(generators, game.dtype)
     nxt = game.step(state, a_h, a_r, u)
     b_next = robot.update(belief_r, state, a_r, a_h, plan=plan_r)  # 5. Eq. 6
     if tracker is not None and not human_knows_belief:

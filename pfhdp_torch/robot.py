@@ -22,7 +22,7 @@ import math
 import torch
 from torch import nn
 
-from ._numerics import constant_exp
+from ._numerics import constant_exp, tie_tolerance
 from .planning import BeliefQ, BeliefSpacePlanner, bayes_update, first_argmax
 
 __all__ = ["BayesianRobot"]
@@ -136,6 +136,5 @@ class BayesianRobot(nn.Module):
 def _rational_log_pi(q: torch.Tensor) -> torch.Tensor:
     """Uniform over argmax_{a_H} q (within round-off), -inf elsewhere; q ``[*, AH, AR, Θ]``."""
     m = q.amax(-3, keepdim=True)
-    tol = 16 * torch.finfo(q.dtype).eps * m.abs().clamp_min(1.0)
-    opt = q >= m - tol
+    opt = q >= m - tie_tolerance(m)
     return torch.where(opt, -opt.sum(-3, keepdim=True).to(q.dtype).log(), -torch.inf)

@@ -38,7 +38,7 @@ from pyro.infer import SMCFilter
 from pyro.infer.smcfilter import SMCState
 from pyro.poutine.util import prune_subsample_sites
 
-from ._numerics import flush_denormal
+from ._numerics import episode_uniforms, flush_denormal
 from .errors import TrackerFailed
 from .planning import BeliefQ
 from .robot import BayesianRobot
@@ -82,9 +82,8 @@ def systematic_resample(probs: torch.Tensor, uniform: torch.Tensor) -> torch.Ten
     return idx.clamp_(max=n - 1)
 
 
-def _uniforms(generators: Sequence[torch.Generator], dtype) -> torch.Tensor:
-    """One U[0, 1) draw per episode, ``[batch]``."""
-    return torch.stack([torch.rand((), generator=g, dtype=dtype) for g in generators])
+# one U[0, 1) draw per episode (the public helper; the old private name stays importable)
+_uniforms = episode_uniforms
 
 
 class _SeededDirichlet(dist.Dirichlet):
@@ -389,7 +388,7 @@ class BatchedSMCFilter(SMCFilter):
         need = ess < self.ess_threshold * self.num_particles * (1 - 1e-6)
         # draw for every episode, resampled or not, so an episode's random stream does not
         # depend on the other episodes of the batch
-        u = _uniforms(self.generators, probs.dtype)
+        u = episode_uniforms(self.generators, probs.dtype)
         if not bool(need.any()):
             return
         idx = systematic_resample(probs.T, u).T  # ancestors [particle, batch]

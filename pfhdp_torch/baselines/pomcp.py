@@ -169,140 +169,180 @@ def pomcp_search(
     Returns:
         :class:`POMCPResult`.
     """
-    E, TH = belief.shape
-    K, R, H = config.num_trees, config.rounds, config.horizon
-    AH, AR, KS = game.num_actions_h, game.num_actions_r, game.next_state.shape[-1]
+    E = belief.shape[0]
+    K, R = config.num_trees, config.rounds
     if uniforms.shape[:3] != (E, K, R) or uniforms.shape[3] != _uniform_width(config, game):
         raise ValueError(
             f"uniforms must have shape {(E, K, R, _uniform_width(config, game))}, "
             f"got {tuple(uniforms.shape)}"
         )
-    dtype = belief.dtype
-    B = E * K
-    M = R + 1  # every simulation adds at most one history
-    c = float(config.exploration) * float(exploration_scale)
-    gamma = game.gamma
-    stochastic = KS > 1
-    rows = torch.arange(B)
-    u_all = uniforms.reshape(B, R, -1)
-
-    # π(a_H | s, a_R, θ) as a CDF over a_H: [state, action_r, theta, action_h]
-    model_cdf = log_pi_model.exp().permute(0, 2, 3, 1).cumsum(-1)
-    succ_cdf = game.next_prob.cumsum(-1)  # [state, action_h, action_r, k]
-    root_state = state.repeat_interleave(K, 0)  # [B]
-
-    child = torch.full((B, M, AR, AH, KS), -1, dtype=torch.long)
-    count = torch.ones(B, dtype=torch.long)  # next free history index (0 = root)
-    node_n = torch.zeros(B, M, dtype=dtype)  # N(h)
-    act_n = torch.zeros(B, M, AR, dtype=dtype)  # N(h, a_R)
-    act_q = torch.zeros(B, M, AR, dtype=dtype)  # Q(h, a_R)
-    theta_n = torch.zeros(B, M, TH, dtype=dtype)  # N(h, θ)
-    theta_v = torch.zeros(B, M, TH, dtype=dtype)  # V(h, θ)
-    big = torch.finfo(dtype).max
-    n0 = float(config.prior_visits)
-    belief_b = belief.repeat_interleave(K, 0)  # [B, theta]
-    belief_cdf = belief_b.cumsum(-1)
-
-    def initial_q(s_: torch.Tensor, b_: torch.Tensor) -> torch.Tensor:
-        """Σ_θ b(θ) W(s, a_R, θ), ``[n, action_r]``."""
-        return (action_value[s_] @ b_.unsqueeze(-1)).squeeze(-1)
-
-    if n0 > 0:
-        act_n[:, 0] = n0
-        act_q[:, 0] = initial_q(root_state, belief_b)
-
-    # flat views: one index tensor per gather / scatter is far cheaper than several
-    S = game.num_states
-    act_n_rows, act_q_rows = act_n.view(B * M, AR), act_q.view(B * M, AR)
-    act_n_f, act_q_f, node_n_f = act_n.view(-1), act_q.view(-1), node_n.view(-1)
-    theta_n_f, theta_v_f, child_f = theta_n.view(-1), theta_v.view(-1), child.view(-1)
-    model_rows = model_cdf.reshape(S * AR * TH, AH)
-    succ_rows = succ_cdf.reshape(S * AH * AR, KS)
-    next_f, reward_f = game.next_state.reshape(-1), game.reward.reshape(-1)
-    leaf_f = leaf_value.reshape(-1)
-    base = rows * M  # flat index of each tree's root history
-    zeros = torch.zeros(B, dtype=torch.long)
-
+    trees = _Trees(game, state=state, belief=belief, log_pi_model=log_pi_model,
+                   leaf_value=leaf_value, action_value=action_value, config=config,
+                   exploration_scale=exploration_scale)
+    u_all = uniforms.reshape(E * K, R, -1)
     for r in range(R):
-        u = u_all[:, r]  # [B, width]
-        theta = _inverse_cdf(belief_cdf, u[:, 0])  # θ ~ b_R
-        hist = base  # flat history index b·M + node
-        s = root_state
+        trees.simulate(u_all[:, r])
+    return trees.pooled_root(E, K)
+
+
+class _Trees:
+    """The statistics of the E · K search trees (B = E · K rows), as flat tensors.
+
+    Per tree ``b`` and history ``h`` (``0`` = the root; at most ``M = rounds + 1``):
+    ``child [B, M, AR, AH, K]`` (the history after (a_R, a_H, s'_k), −1 if absent),
+    ``node_n`` N(h), ``act_n`` N(h, a_R), ``act_q`` Q(h, a_R), ``theta_n`` N(h, θ) and
+    ``theta_v`` V(h, θ); ``count [B]`` is the next free history index. Gathers and scatters
+    go through flat views with one index tensor each (cheaper than several).
+    """
+
+    def __init__(self, game: CIRLGame, *, state, belief, log_pi_model, leaf_value,
+                 action_value, config: POMCPConfig, exploration_scale: float):
+        E, TH = belief.shape
+        K, R, H = config.num_trees, config.rounds, config.horizon
+        AH, AR, KS = game.num_actions_h, game.num_actions_r, game.next_state.shape[-1]
+        S = game.num_states
+        dtype = belief.dtype
+        B = E * K
+        M = R + 1  # every simulation adds at most one history
+        self.game, self.action_value = game, action_value
+        self.dims = (B, M, AH, AR, KS, TH, H)
+        self.c = float(config.exploration) * float(exploration_scale)
+        self.stochastic = KS > 1
+        self.big = torch.finfo(dtype).max
+        self.n0 = float(config.prior_visits)
+        self.root_state = state.repeat_interleave(K, 0)  # [B]
+        self.belief_b = belief.repeat_interleave(K, 0)  # [B, theta]
+        self.belief_cdf = self.belief_b.cumsum(-1)
+        self.child = torch.full((B, M, AR, AH, KS), -1, dtype=torch.long)
+        self.count = torch.ones(B, dtype=torch.long)
+        self.node_n = torch.zeros(B, M, dtype=dtype)
+        self.act_n = torch.zeros(B, M, AR, dtype=dtype)
+        self.act_q = torch.zeros(B, M, AR, dtype=dtype)
+        self.theta_n = torch.zeros(B, M, TH, dtype=dtype)
+        self.theta_v = torch.zeros(B, M, TH, dtype=dtype)
+        if self.n0 > 0:
+            self.act_n[:, 0] = self.n0
+            self.act_q[:, 0] = self._initial_q(self.root_state, self.belief_b)
+        # flat views
+        self.act_n_rows, self.act_q_rows = self.act_n.view(B * M, AR), self.act_q.view(B * M, AR)
+        self.act_n_f, self.act_q_f = self.act_n.view(-1), self.act_q.view(-1)
+        self.node_n_f, self.theta_n_f = self.node_n.view(-1), self.theta_n.view(-1)
+        self.theta_v_f, self.child_f = self.theta_v.view(-1), self.child.view(-1)
+        # π(a_H | s, a_R, θ) as a CDF over a_H, rows (s, a_R, θ); successors' CDF by (s, a_H, a_R)
+        self.model_rows = log_pi_model.exp().permute(0, 2, 3, 1).cumsum(-1).reshape(
+            S * AR * TH, AH)
+        self.succ_rows = game.next_prob.cumsum(-1).reshape(S * AH * AR, KS)
+        self.next_f, self.reward_f = game.next_state.reshape(-1), game.reward.reshape(-1)
+        self.leaf_f = leaf_value.reshape(-1)
+        self.base = torch.arange(B) * M  # flat index of each tree's root history
+        self.zeros = torch.zeros(B, dtype=torch.long)
+
+    def _initial_q(self, s_: torch.Tensor, b_: torch.Tensor) -> torch.Tensor:
+        """Σ_θ b(θ) W(s, a_R, θ), ``[n, action_r]``."""
+        return (self.action_value[s_] @ b_.unsqueeze(-1)).squeeze(-1)
+
+    def simulate(self, u: torch.Tensor) -> None:
+        """One simulation in every tree from its uniforms ``u [B, width]``."""
+        theta = _inverse_cdf(self.belief_cdf, u[:, 0])  # θ ~ b_R
+        hist, s, path = self._descend(theta, u)
+        self._backup(hist, s, theta, path)
+
+    def _descend(self, theta, u):
+        """Select by UCB1, branch on a_H and s', add the first new history; returns the
+        history and state where the simulation stopped and the path ``[(h, a_R, r, on)]``."""
+        B, M, AH, AR, KS, TH, H = self.dims
+        game = self.game
+        hist, s = self.base, self.root_state
         active = torch.ones(B, dtype=torch.bool)
         path = []
         for d in range(H):
             # robot node: UCB1 over a_R (ties to the lowest index)
-            n_a = act_n_rows.index_select(0, hist)  # [B, AR]
-            n_h = node_n_f.index_select(0, hist).clamp_min(1.0)
-            bonus = c * torch.sqrt(torch.log(n_h).unsqueeze(-1) / n_a.clamp_min(1.0))
-            score = torch.where(n_a > 0, act_q_rows.index_select(0, hist) + bonus, big)
+            n_a = self.act_n_rows.index_select(0, hist)  # [B, AR]
+            n_h = self.node_n_f.index_select(0, hist).clamp_min(1.0)
+            bonus = self.c * torch.sqrt(torch.log(n_h).unsqueeze(-1) / n_a.clamp_min(1.0))
+            score = torch.where(n_a > 0, self.act_q_rows.index_select(0, hist) + bonus, self.big)
             a_r = score.argmax(-1)  # first maximum
             # human node: a_H ~ π(· | s, a_R, θ), then s' ~ T(· | s, a_H, a_R)
-            col = 1 + (2 * d if stochastic else d)
-            a_h = _inverse_cdf(model_rows.index_select(0, (s * AR + a_r) * TH + theta), u[:, col])
+            col = 1 + (2 * d if self.stochastic else d)
+            a_h = _inverse_cdf(self.model_rows.index_select(0, (s * AR + a_r) * TH + theta),
+                               u[:, col])
             sha = (s * AH + a_h) * AR + a_r  # flat (s, a_H, a_R)
-            if stochastic:
-                k = _inverse_cdf(succ_rows.index_select(0, sha), u[:, col + 1])
+            if self.stochastic:
+                k = _inverse_cdf(self.succ_rows.index_select(0, sha), u[:, col + 1])
             else:
-                k = zeros
-            s_next = next_f.index_select(0, sha * KS + k)
-            reward = reward_f.index_select(0, sha * TH + theta)
+                k = self.zeros
+            s_next = self.next_f.index_select(0, sha * KS + k)
+            reward = self.reward_f.index_select(0, sha * TH + theta)
             reward = reward.masked_fill(game.terminal.index_select(0, s), 0.0)
             path.append((hist, a_r, reward, active))
-            ci = ((hist * AR + a_r) * AH + a_h) * KS + k  # flat child slot
-            nxt = child_f.index_select(0, ci)
-            new = (nxt < 0) & active
-            if bool(new.any()):
-                idx = count[new]
-                child_f[ci[new]] = idx
-                if n0 > 0:
-                    h_new = base[new] + idx
-                    act_n_rows[h_new] = n0
-                    act_q_rows[h_new] = initial_q(s_next[new], belief_b[new])
-            nxt = torch.where(new, count, nxt)
-            count = count + new.long()
-            hist = torch.where(active, base + nxt, hist)
-            s = torch.where(active, s_next, s)
-            active = active & ~new  # a simulation stops at the history it added
-        # leaf: V*(s, θ) at the history where the simulation stopped
-        ret = leaf_f.index_select(0, s * TH + theta)
+            hist, s, active = self._expand(hist, s, s_next, a_r, a_h, k, active)
+        return hist, s, path
+
+    def _expand(self, hist, s, s_next, a_r, a_h, k, active):
+        """Move to the child history (a_R, a_H, s'_k), adding it when new (a simulation
+        stops at the history it added)."""
+        B, M, AH, AR, KS, TH, H = self.dims
+        ci = ((hist * AR + a_r) * AH + a_h) * KS + k  # flat child slot
+        nxt = self.child_f.index_select(0, ci)
+        new = (nxt < 0) & active
+        if bool(new.any()):
+            idx = self.count[new]
+            self.child_f[ci[new]] = idx
+            if self.n0 > 0:
+                h_new = self.base[new] + idx
+                self.act_n_rows[h_new] = self.n0
+                self.act_q_rows[h_new] = self._initial_q(s_next[new], self.belief_b[new])
+        nxt = torch.where(new, self.count, nxt)
+        self.count = self.count + new.long()
+        hist = torch.where(active, self.base + nxt, hist)
+        s = torch.where(active, s_next, s)
+        return hist, s, active & ~new
+
+    def _backup(self, hist, s, theta, path) -> None:
+        """Leaf V*(s, θ) at the last history, then G = r + γ G' up the path (running means)."""
+        B, M, AH, AR, KS, TH, H = self.dims
+        gamma, dtype = self.game.gamma, self.act_q.dtype
+        ret = self.leaf_f.index_select(0, s * TH + theta)
         ht = hist * TH + theta
-        tn = theta_n_f.index_select(0, ht) + 1
-        tv = theta_v_f.index_select(0, ht)
-        theta_n_f[ht] = tn
-        theta_v_f[ht] = tv + (ret - tv) / tn
-        node_n_f[hist] = node_n_f.index_select(0, hist) + 1
+        tn = self.theta_n_f.index_select(0, ht) + 1
+        tv = self.theta_v_f.index_select(0, ht)
+        self.theta_n_f[ht] = tn
+        self.theta_v_f[ht] = tv + (ret - tv) / tn
+        self.node_n_f[hist] = self.node_n_f.index_select(0, hist) + 1
         for h_d, a_d, r_d, act_d in reversed(path):
             ret = torch.where(act_d, r_d + gamma * ret, ret)  # G = r + γ G'
             m = act_d.to(dtype)
             ha = h_d * AR + a_d
-            n_new = act_n_f.index_select(0, ha) + m
-            q_old = act_q_f.index_select(0, ha)
-            act_n_f[ha] = n_new
-            act_q_f[ha] = q_old + m * (ret - q_old) / n_new.clamp_min(1.0)
-            node_n_f[h_d] = node_n_f.index_select(0, h_d) + m
+            n_new = self.act_n_f.index_select(0, ha) + m
+            q_old = self.act_q_f.index_select(0, ha)
+            self.act_n_f[ha] = n_new
+            self.act_q_f[ha] = q_old + m * (ret - q_old) / n_new.clamp_min(1.0)
+            self.node_n_f[h_d] = self.node_n_f.index_select(0, h_d) + m
             ht = h_d * TH + theta
-            tn = theta_n_f.index_select(0, ht) + m
-            tv = theta_v_f.index_select(0, ht)
-            theta_n_f[ht] = tn
-            theta_v_f[ht] = tv + m * (ret - tv) / tn.clamp_min(1.0)
+            tn = self.theta_n_f.index_select(0, ht) + m
+            tv = self.theta_v_f.index_select(0, ht)
+            self.theta_n_f[ht] = tn
+            self.theta_v_f[ht] = tv + m * (ret - tv) / tn.clamp_min(1.0)
 
-    # pool the root statistics of an episode's K trees
-    n_root = act_n[:, 0].reshape(E, K, AR)
-    q_root = act_q[:, 0].reshape(E, K, AR)
-    visits = n_root.sum(1)
-    q = (n_root * q_root).sum(1) / visits.clamp_min(1.0)
-    q = torch.where(visits > 0, q, torch.full_like(q, -torch.inf))
-    tn_root = theta_n[:, 0].reshape(E, K, TH)
-    theta_visits = tn_root.sum(1)
-    theta_value = (tn_root * theta_v[:, 0].reshape(E, K, TH)).sum(1) / theta_visits
-    # posterior over θ at each root child, from the per-θ visit counts of its history
-    kids = child[:, 0]  # [B, AR, AH, KS]
-    kid_n = theta_n[rows[:, None, None, None], kids.clamp_min(0)]  # [B, AR, AH, KS, Θ]
-    kid_n = torch.where((kids >= 0).unsqueeze(-1), kid_n, torch.zeros_like(kid_n))
-    kid_n = kid_n.reshape(E, K, AR, AH, KS, TH).sum(1)
-    child_visits = kid_n.sum(-1)
-    child_belief = kid_n / child_visits.unsqueeze(-1)
-    return POMCPResult(q=q, visits=visits, value=q.amax(-1), theta_visits=theta_visits,
-                       theta_value=theta_value, child_belief=child_belief,
-                       child_visits=child_visits, num_nodes=count.reshape(E, K))
+    def pooled_root(self, E: int, K: int) -> POMCPResult:
+        """The root statistics of each episode's K trees, pooled."""
+        B, M, AH, AR, KS, TH, H = self.dims
+        n_root = self.act_n[:, 0].reshape(E, K, AR)
+        q_root = self.act_q[:, 0].reshape(E, K, AR)
+        visits = n_root.sum(1)
+        q = (n_root * q_root).sum(1) / visits.clamp_min(1.0)
+        q = torch.where(visits > 0, q, torch.full_like(q, -torch.inf))
+        tn_root = self.theta_n[:, 0].reshape(E, K, TH)
+        theta_visits = tn_root.sum(1)
+        theta_value = (tn_root * self.theta_v[:, 0].reshape(E, K, TH)).sum(1) / theta_visits
+        # posterior over θ at each root child, from the per-θ visit counts of its history
+        kids = self.child[:, 0]  # [B, AR, AH, KS]
+        rows = torch.arange(B)
+        kid_n = self.theta_n[rows[:, None, None, None], kids.clamp_min(0)]  # [B,AR,AH,KS,Θ]
+        kid_n = torch.where((kids >= 0).unsqueeze(-1), kid_n, torch.zeros_like(kid_n))
+        kid_n = kid_n.reshape(E, K, AR, AH, KS, TH).sum(1)
+        child_visits = kid_n.sum(-1)
+        child_belief = kid_n / child_visits.unsqueeze(-1)
+        return POMCPResult(q=q, visits=visits, value=q.amax(-1), theta_visits=theta_visits,
+                           theta_value=theta_value, child_belief=child_belief,
+                           child_visits=child_visits, num_nodes=self.count.reshape(E, K))

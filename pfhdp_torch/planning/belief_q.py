@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import torch
 
+from .._numerics import tie_tolerance
 from ..errors import PlanningError
 from ..game import CIRLGame
 from .value_iteration import value_iteration
@@ -70,7 +71,7 @@ def first_argmax(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
     mathematically equal utilities computed in a different order give the same action.
     """
     m = x.amax(dim, keepdim=True)
-    thresh = torch.sub(m, m.abs().clamp_min_(1.0), alpha=16 * torch.finfo(x.dtype).eps)
+    thresh = m - tie_tolerance(m)
     return (x >= thresh).view(torch.uint8).argmax(dim)
 
 
@@ -94,8 +95,7 @@ def _first_argmax_outer(x: torch.Tensor) -> torch.Tensor:
     """:func:`first_argmax` over dim −2 of ``x [..., n, L]``, written as elementwise ops over
     the contiguous last dim (torch's argmax over an outer dim is not vectorised)."""
     m = x.amax(-2, keepdim=True)
-    tol = 16 * torch.finfo(x.dtype).eps * m.abs().clamp_min(1.0)
-    ok = x >= m - tol  # [..., n, L]
+    ok = x >= m - tie_tolerance(m)  # [..., n, L]
     n = x.shape[-2]
     if n > 255:
         return first_argmax(x.transpose(-1, -2))
@@ -146,6 +146,11 @@ class BeliefSpacePlanner:
         self._has_terminal = bool(game.terminal.any())
         # row of W⁰(s', ·) in the flattened [state · action_r, theta] table, per successor
         self._succ_rows = game.next_state * game.num_actions_r  # [S, AH, AR, K]
+
+    @property
+    def has_terminal(self) -> bool:
+        """Whether the game has terminal states (rewards and values are masked there)."""
+        return self._has_terminal
 
     # ----------------------------------------------------------------- leaves
     _LEAF_CACHE_SIZE = 8
