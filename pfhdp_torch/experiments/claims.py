@@ -25,7 +25,7 @@ import torch
 from ..metrics import convergence_step, mean_se
 from .figures import ALGO_LABELS, PAPER_ALGOS, SCALE_LABELS, Figure
 
-__all__ = ["Claim", "evaluate_claims", "figure_report", "write_claims"]
+__all__ = ["RULES", "Claim", "evaluate_claims", "figure_report", "write_claims"]
 
 
 @dataclass
@@ -83,144 +83,152 @@ def _label(a: str) -> str:
     return ALGO_LABELS.get(a, a)
 
 
+# ------------------------------------------------------------------ the rules
+# Each rule takes the figure's unit data (and all available figures, and the specs) and
+# returns (what was measured, verdict: True agree / False disagree / None not run).
+
+def _reward_table(data):
+    models = list(dict.fromkeys(d.unit.model for d in data))
+    return models, {(m, a): _ms(_by(data, model=m, algo=a)["cumulative_reward"][:, -1])
+                    for m in models for a in PAPER_ALGOS}
+
+
+def _order_2a(data, available, specs):
+    v = {a: _ms(_plateau(_by(data, algo=a)["belief_true"])) for a in PAPER_ALGOS}
+    ok = (v["pfhdp"][0] >= v["ecirl-r"][0] > v["odec-airl"][0] > v["ecirl"][0])
+    return "plateau b_R(θ̂): " + "; ".join(f"{_label(a)} {_fmt(v[a])}" for a in PAPER_ALGOS), ok
+
+
+def _ecirl_lowest(data, available, specs):
+    models, r = _reward_table(data)
+    ok = all(r[(m, "ecirl")][0] < min(r[(m, a)][0] for a in PAPER_ALGOS if a != "ecirl")
+             for m in models)
+    text = "; ".join(f"{SCALE_LABELS.get(m, m)}: ECIRL {_fmt(r[(m, 'ecirl')], 2)} vs best "
+                     f"other {max(r[(m, a)][0] for a in PAPER_ALGOS if a != 'ecirl'):.2f}"
+                     for m in models)
+    return text, ok
+
+
+def _pfhdp_large(data, available, specs):
+    models, r = _reward_table(data)
+    large = [m for m in models if m in ("chefworld-8x5", "chefworld-10x6")]
+    if not large:
+        return "the large scales were not run (smoke sizes)", None
+    ok = all(r[(m, "pfhdp")][0] > max(r[(m, a)][0] for a in PAPER_ALGOS if a != "pfhdp")
+             for m in large)
+    text = "; ".join(
+        f"{SCALE_LABELS[m]}: " + ", ".join(f"{_label(a)} {_fmt(r[(m, a)], 2)}"
+                                           for a in PAPER_ALGOS) for m in large)
+    return text, ok
+
+
+def _order_3a(data, available, specs):
+    v = {a: _ms(_plateau(_by(data, algo=a)["difference"])) for a in PAPER_ALGOS}
+    others = [v[a][0] for a in PAPER_ALGOS]
+    ok = v["pfhdp"][0] == min(others) and v["ecirl"][0] == max(others)
+    return ("plateau Difference(θ): " + "; ".join(f"{_label(a)} {_fmt(v[a])}"
+                                                  for a in PAPER_ALGOS)), ok
+
+
+def _decline(data, available, specs):
+    models, r = _reward_table(data)
+    ok = all(all(r[(models[i], a)][0] > r[(models[i + 1], a)][0]
+                 for i in range(len(models) - 1)) for a in PAPER_ALGOS)
+    text = "; ".join(f"{_label(a)}: " + " → ".join(f"{r[(m, a)][0]:.1f}" for m in models)
+                     for a in PAPER_ALGOS)
+    return text + f" (scales {' → '.join(SCALE_LABELS.get(m, m) for m in models)})", ok
+
+
+def _consistent(data, available, specs):
+    if "3a" not in available:
+        return "needs Fig. 3a", None
+    model = specs["3a"].units[0].model
+    _, r = _reward_table(data)
+    rew = [r[(model, a)][0] for a in PAPER_ALGOS]
+    diff = [_ms(_plateau(_by(available["3a"], algo=a)["difference"]))[0] for a in PAPER_ALGOS]
+    rho = _spearman(rew, [-x for x in diff])
+    rank_r = sorted(PAPER_ALGOS, key=lambda a: -rew[PAPER_ALGOS.index(a)])
+    rank_d = sorted(PAPER_ALGOS, key=lambda a: diff[PAPER_ALGOS.index(a)])
+    return (f"at {SCALE_LABELS.get(model, model)}: reward order "
+            f"{' > '.join(map(_label, rank_r))}; Difference order (best first) "
+            f"{' > '.join(map(_label, rank_d))}; Spearman ρ = {rho:.2f}"), rho >= 0.8
+
+
+def _conv(data, metric, beta):
+    return convergence_step(_by(data, beta=beta)[metric].mean(0))
+
+
+def _conv_order(data, available, specs):
+    c = {b: _conv(data, "discrepancy", b) for b in (1.0, 5.0, 10.0)}
+    ok = all(v is not None for v in c.values()) and c[10.0] < c[5.0] < c[1.0]
+    return ("convergence step of ‖b_H(b_R) − b_R‖₂: " + "; ".join(
+        f"β = {b:g}: {c[b] if c[b] is not None else 'none'}" for b in (10.0, 5.0, 1.0))
+        + " (paper ≈ 80, 140, 260)"), ok
+
+
+def _no_conv(data, available, specs):
+    c_d = _conv(data, "discrepancy", 0.5)
+    c_b = _conv(data, "belief_true", 0.5)
+    d = _by(data, beta=0.5)
+    text = (f"β = 0.5: convergence step of ‖b_H − b_R‖₂ "
+            f"{c_d if c_d is not None else 'none'}, of b_R(θ̂) "
+            f"{c_b if c_b is not None else 'none'}; plateau ‖b_H − b_R‖₂ "
+            f"{_fmt(_ms(_plateau(d['discrepancy'])))}, b_R(θ̂) "
+            f"{_fmt(_ms(_plateau(d['belief_true'])))}")
+    T = d["discrepancy"].shape[1]
+    window = T - max(1, round(0.1 * T))  # the plateau is the mean over steps ≥ window
+    return text, c_d is None or c_d >= window
+
+
+def _five_vs_ten(data, available, specs):
+    v = {b: _ms(_plateau(_by(data, beta=b)["belief_true"])) for b in (5.0, 10.0)}
+    return (f"plateau b_R(θ̂): β = 5 {_fmt(v[5.0])}, β = 10 {_fmt(v[10.0])}",
+            v[5.0][0] > v[10.0][0])
+
+
+#: (id, figure, the paper's statement, the rule, its function), in table order
+RULES = (
+    ("2a-order", "2a", "PFHDP ≥ ECIRL-R > oDec-AIRL > ECIRL on b(θ̂) (ChefWorld)",
+     "the order holds for the plateau means", _order_2a),
+    ("2b-ecirl-lowest", "2b", "ECIRL yields lower cumulative rewards (every scale)",
+     "ECIRL has the lowest mean of the four paper algorithms at every scale", _ecirl_lowest),
+    ("2b-pfhdp-large", "2b", "PFHDP achieves the highest mean cumulative reward at "
+     "N = 8, M = 5 and N = 10, M = 6", "PFHDP's mean is the highest of the four at both",
+     _pfhdp_large),
+    ("3a-order", "3a", "ECIRL aligns worst (largest Difference(θ)); oDec-AIRL, ECIRL-R and "
+     "PFHDP do better, PFHDP best (GridWorld)",
+     "PFHDP has the smallest and ECIRL the largest plateau mean", _order_3a),
+    ("3b-decline", "3b", "All algorithms' mean cumulative reward declines slightly as the "
+     "scale increases", "every paper algorithm's mean decreases from each scale to the "
+     "next", _decline),
+    ("3b-consistent", "3b", "Reward rankings are broadly consistent with the Difference(θ) "
+     "rankings of Fig. 3a", "Spearman ρ(reward, −Difference) ≥ 0.8 over the four paper "
+     "algorithms at Fig. 3a's scale", _consistent),
+    ("4a-order", "4a", "β = 10 converges at ≈ step 80, β = 5 at ≈ 140, β = 1 at ≈ 260",
+     "the order 10 < 5 < 1 holds for the convergence steps", _conv_order),
+    ("4a-beta05", "4a", "β = 0.5 oscillates persistently and does not converge",
+     "the β = 0.5 discrepancy curve has no convergence step before the last 10 % of the "
+     "steps (the window its plateau is averaged over)", _no_conv),
+    ("4b-5-vs-10", "4b", "β = 5 ends with a higher b_R(θ̂) than β = 10",
+     "plateau mean of β = 5 above that of β = 10", _five_vs_ten),
+)
+
+
 def evaluate_claims(available: dict[str, list], specs: dict[str, Figure]) -> list[Claim]:
-    """The claims table from the figures whose units are all available.
+    """The claims table (:data:`RULES`) from the figures whose units are all available.
 
     Args:
         available: ``{figure name: [UnitData]}``.
         specs: the figure specs (for the scales and the order of the units).
     """
     claims: list[Claim] = []
-
-    def add(cid, fig, paper, rule, fn):
+    for cid, fig, paper, rule, fn in RULES:
         if fig not in available:
             claims.append(Claim(cid, fig, paper, "—", rule, "not run"))
-            return
-        measured, ok = fn(available[fig])
+            continue
+        measured, ok = fn(available[fig], available, specs)
         claims.append(Claim(cid, fig, paper, measured, rule,
                             "not run" if ok is None else _verdict(ok)))
-
-    def order_2a(data):
-        v = {a: _ms(_plateau(_by(data, algo=a)["belief_true"])) for a in PAPER_ALGOS}
-        ok = (v["pfhdp"][0] >= v["ecirl-r"][0] > v["odec-airl"][0] > v["ecirl"][0])
-        return "plateau b_R(θ̂): " + "; ".join(f"{_label(a)} {_fmt(v[a])}" for a in PAPER_ALGOS), ok
-
-    add("2a-order", "2a", "PFHDP ≥ ECIRL-R > oDec-AIRL > ECIRL on b(θ̂) (ChefWorld)",
-        "the order holds for the plateau means", order_2a)
-
-    def reward_table(data):
-        models = list(dict.fromkeys(d.unit.model for d in data))
-        return models, {(m, a): _ms(_by(data, model=m, algo=a)["cumulative_reward"][:, -1])
-                        for m in models for a in PAPER_ALGOS}
-
-    def ecirl_lowest(data):
-        models, r = reward_table(data)
-        ok = all(r[(m, "ecirl")][0] < min(r[(m, a)][0] for a in PAPER_ALGOS if a != "ecirl")
-                 for m in models)
-        text = "; ".join(f"{SCALE_LABELS.get(m, m)}: ECIRL {_fmt(r[(m, 'ecirl')], 2)} vs best "
-                         f"other {max(r[(m, a)][0] for a in PAPER_ALGOS if a != 'ecirl'):.2f}"
-                         for m in models)
-        return text, ok
-
-    add("2b-ecirl-lowest", "2b", "ECIRL yields lower cumulative rewards (every scale)",
-        "ECIRL has the lowest mean of the four paper algorithms at every scale", ecirl_lowest)
-
-    def pfhdp_large(data):
-        models, r = reward_table(data)
-        large = [m for m in models if m in ("chefworld-8x5", "chefworld-10x6")]
-        if not large:
-            return "the large scales were not run (smoke sizes)", None
-        ok = all(r[(m, "pfhdp")][0] > max(r[(m, a)][0] for a in PAPER_ALGOS if a != "pfhdp")
-                 for m in large)
-        text = "; ".join(
-            f"{SCALE_LABELS[m]}: " + ", ".join(f"{_label(a)} {_fmt(r[(m, a)], 2)}"
-                                               for a in PAPER_ALGOS) for m in large)
-        return text, ok
-
-    add("2b-pfhdp-large", "2b", "PFHDP achieves the highest mean cumulative reward at "
-        "N = 8, M = 5 and N = 10, M = 6", "PFHDP's mean is the highest of the four at both",
-        pfhdp_large)
-
-    def order_3a(data):
-        v = {a: _ms(_plateau(_by(data, algo=a)["difference"])) for a in PAPER_ALGOS}
-        others = [v[a][0] for a in PAPER_ALGOS]
-        ok = v["pfhdp"][0] == min(others) and v["ecirl"][0] == max(others)
-        return ("plateau Difference(θ): " + "; ".join(f"{_label(a)} {_fmt(v[a])}"
-                                                      for a in PAPER_ALGOS)), ok
-
-    add("3a-order", "3a", "ECIRL aligns worst (largest Difference(θ)); oDec-AIRL, ECIRL-R and "
-        "PFHDP do better, PFHDP best (GridWorld)",
-        "PFHDP has the smallest and ECIRL the largest plateau mean", order_3a)
-
-    def decline(data):
-        models, r = reward_table(data)
-        ok = all(all(r[(models[i], a)][0] > r[(models[i + 1], a)][0]
-                     for i in range(len(models) - 1)) for a in PAPER_ALGOS)
-        text = "; ".join(f"{_label(a)}: " + " → ".join(f"{r[(m, a)][0]:.1f}" for m in models)
-                         for a in PAPER_ALGOS)
-        return text + f" (scales {' → '.join(SCALE_LABELS.get(m, m) for m in models)})", ok
-
-    add("3b-decline", "3b", "All algorithms' mean cumulative reward declines slightly as the "
-        "scale increases", "every paper algorithm's mean decreases from each scale to the "
-        "next", decline)
-
-    def consistent(data):
-        if "3a" not in available:
-            return "needs Fig. 3a", None
-        model = specs["3a"].units[0].model
-        _, r = reward_table(data)
-        rew = [r[(model, a)][0] for a in PAPER_ALGOS]
-        diff = [_ms(_plateau(_by(available["3a"], algo=a)["difference"]))[0] for a in PAPER_ALGOS]
-        rho = _spearman(rew, [-x for x in diff])
-        rank_r = sorted(PAPER_ALGOS, key=lambda a: -rew[PAPER_ALGOS.index(a)])
-        rank_d = sorted(PAPER_ALGOS, key=lambda a: diff[PAPER_ALGOS.index(a)])
-        return (f"at {SCALE_LABELS.get(model, model)}: reward order "
-                f"{' > '.join(map(_label, rank_r))}; Difference order (best first) "
-                f"{' > '.join(map(_label, rank_d))}; Spearman ρ = {rho:.2f}"), rho >= 0.8
-
-    add("3b-consistent", "3b", "Reward rankings are broadly consistent with the Difference(θ) "
-        "rankings of Fig. 3a", "Spearman ρ(reward, −Difference) ≥ 0.8 over the four paper "
-        "algorithms at Fig. 3a's scale", consistent)
-
-    def conv(data, metric, beta):
-        d = _by(data, beta=beta)
-        curve = d[metric].mean(0)
-        return convergence_step(curve)
-
-    def conv_order(data):
-        c = {b: conv(data, "discrepancy", b) for b in (1.0, 5.0, 10.0)}
-        ok = all(v is not None for v in c.values()) and c[10.0] < c[5.0] < c[1.0]
-        return ("convergence step of ‖b_H(b_R) − b_R‖₂: " + "; ".join(
-            f"β = {b:g}: {c[b] if c[b] is not None else 'none'}" for b in (10.0, 5.0, 1.0))
-            + " (paper ≈ 80, 140, 260)"), ok
-
-    add("4a-order", "4a", "β = 10 converges at ≈ step 80, β = 5 at ≈ 140, β = 1 at ≈ 260",
-        "the order 10 < 5 < 1 holds for the convergence steps", conv_order)
-
-    def no_conv(data):
-        c_d = conv(data, "discrepancy", 0.5)
-        c_b = conv(data, "belief_true", 0.5)
-        d = _by(data, beta=0.5)
-        text = (f"β = 0.5: convergence step of ‖b_H − b_R‖₂ "
-                f"{c_d if c_d is not None else 'none'}, of b_R(θ̂) "
-                f"{c_b if c_b is not None else 'none'}; plateau ‖b_H − b_R‖₂ "
-                f"{_fmt(_ms(_plateau(d['discrepancy'])))}, b_R(θ̂) "
-                f"{_fmt(_ms(_plateau(d['belief_true'])))}")
-        T = d["discrepancy"].shape[1]
-        window = T - max(1, round(0.1 * T))  # the plateau is the mean over steps ≥ window
-        return text, c_d is None or c_d >= window
-
-    add("4a-beta05", "4a", "β = 0.5 oscillates persistently and does not converge",
-        "the β = 0.5 discrepancy curve has no convergence step before the last 10 % of the "
-        "steps (the window its plateau is averaged over)", no_conv)
-
-    def five_vs_ten(data):
-        v = {b: _ms(_plateau(_by(data, beta=b)["belief_true"])) for b in (5.0, 10.0)}
-        return (f"plateau b_R(θ̂): β = 5 {_fmt(v[5.0])}, β = 10 {_fmt(v[10.0])}",
-                v[5.0][0] > v[10.0][0])
-
-    add("4b-5-vs-10", "4b", "β = 5 ends with a higher b_R(θ̂) than β = 10",
-        "plateau mean of β = 5 above that of β = 10", five_vs_ten)
     return claims
 
 
