@@ -2,10 +2,12 @@
 
 PFHDP's tensors are small (a step of ChefWorld 10 × 6 with N_b = 100 touches ~10⁶
 numbers in a few hundred small kernels), and torch's intra-op parallelism then costs more
-than it gains: `pfhdp simulate chefworld-10x6 --steps 300 --seeds 1` took 10–24 s with
-torch's default two threads on a 2-core machine against 0.7–0.9 s with one
-(``benchmarks/bench_threads.py`` measures it). So by default a run uses one thread unless
-one step handles more than :data:`PARALLEL_ABOVE` numbers.
+than it gains. On the 2-core development machine (shared, so the times vary), 100 steps of
+ChefWorld 10 × 6, one seed, took 7–27 s with torch's default two threads against 0.6–1.5 s
+with one (``benchmarks/bench_threads.py``), and at depth 2 (≈ 2 · 10⁷ numbers per step)
+4 steps took 7.7–9.5 s against 2.7–2.8 s. So by default a run uses one thread unless one
+step handles more than :data:`PARALLEL_ABOVE` numbers (a bound above every workload
+measured; no measurement shows where more threads start to pay).
 
 Precedence: an explicit count (``--threads N``), then the environment variable
 ``PFHDP_NUM_THREADS``, then the choice by workload (:func:`choose_num_threads`).

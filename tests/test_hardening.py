@@ -477,3 +477,19 @@ def test_thread_count_flag_env_and_default(tmp_path, monkeypatch, capsys):
         assert "PFHDP_NUM_THREADS must be a positive integer, got 'zero'" in _err(capsys)
     finally:
         torch.set_num_threads(before)
+
+
+def test_bench_threads_smoke(capsys):
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_threads.py"
+    spec = importlib.util.spec_from_file_location("bench_threads", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    before = torch.get_num_threads()
+    try:
+        assert mod.main(["--smoke"]) == 0
+    finally:
+        torch.set_num_threads(before)
+    out = capsys.readouterr().out
+    assert "default / one thread:" in out and "one (1)" in out
