@@ -16,10 +16,13 @@ Files are created with mode ``0666 & ~umask`` (0644 under the usual umask), like
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -193,9 +196,26 @@ def write_outputs(out: str | Path | None, files: Mapping[str, Callable[[Path], N
         if out is not None:
             Path(out).mkdir(parents=True, exist_ok=True)
         final = {}
-        for tmp, dst, key in staged:
-            _move(tmp, dst)
-            final[key] = dst
+        with _signals_deferred():  # Ctrl-C during the renames takes effect after them
+            for tmp, dst, key in staged:
+                _move(tmp, dst)
+                final[key] = dst
         return final
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """Block SIGINT and SIGTERM inside the block (main thread, POSIX); a signal that
+    arrives meanwhile is delivered when the block ends."""
+    sigs = {getattr(signal, n) for n in ("SIGINT", "SIGTERM") if hasattr(signal, n)}
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = block(signal.SIG_BLOCK, sigs)
+    try:
+        yield
+    finally:
+        block(signal.SIG_SETMASK, old)

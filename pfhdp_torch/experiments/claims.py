@@ -234,15 +234,17 @@ def evaluate_claims(available: dict[str, list], specs: dict[str, Figure]) -> lis
 
 def write_claims(out: str | Path, claims: list[Claim]) -> None:
     """``DIR/claims.md`` (a Markdown table) and ``DIR/claims.json``."""
-    from ..outputs import atomic_write, json_bytes
+    from ..outputs import json_bytes, write_outputs
 
     out = Path(out)
     lines = ["| # | Fig. | Paper's statement | Measured (mean ± s.e. over seeds) | Rule "
              "| Verdict |", "|---|---|---|---|---|---|"]
     for i, c in enumerate(claims, 1):
         lines.append(f"| {i} | {c.figure} | {c.paper} | {c.measured} | {c.rule} | {c.verdict} |")
-    atomic_write(out / "claims.md", ("\n".join(lines) + "\n").encode())
-    atomic_write(out / "claims.json", json_bytes([asdict(c) for c in claims]))
+    md = ("\n".join(lines) + "\n").encode()
+    js = json_bytes([asdict(c) for c in claims])
+    write_outputs(out, {"claims.md": lambda p: p.write_bytes(md),
+                        "claims.json": lambda p: p.write_bytes(js)})
 
 
 def figure_report(out: str | Path, name: str) -> str:

@@ -35,6 +35,7 @@ import io
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -48,7 +49,7 @@ import torch
 from ..config import ModelConfig, load_model
 from ..game import CIRLGame
 from ..metrics import convergence_step, mean_se
-from ..outputs import atomic_write, json_bytes
+from ..outputs import atomic_write, json_bytes, write_outputs
 from ..planning import value_iteration
 from ..simulate import build_agents, metrics_rows, simulate
 from .figures import (
@@ -232,6 +233,10 @@ def _remove_stale_temporaries(out: Path) -> None:
         if folder.is_dir():
             for tmp in folder.glob(".*.tmp"):
                 tmp.unlink(missing_ok=True)
+    if out.is_dir():  # staging folders of figure files (outputs.write_outputs)
+        for stage in out.glob(".*.tmp-*"):
+            if stage.is_dir():
+                shutil.rmtree(stage, ignore_errors=True)
 
 
 # ------------------------------------------------------------------ loading
@@ -519,9 +524,11 @@ def _write_figure(folder: Path, fig: Figure, data: list[UnitData], paths: list[P
         "git": _git_state(),
         "torch_num_threads": 1,
     }
-    atomic_write(folder / "metrics.csv", header + b"\n" + body)
-    atomic_write(folder / "summary.json", json_bytes([_summarize(d) for d in data]))
-    atomic_write(folder / "manifest.json", json_bytes(manifest))
     buf = io.BytesIO()
     draw_figure(fig, data, buf)
-    atomic_write(folder / "figure.png", buf.getvalue())
+    contents = {"metrics.csv": header + b"\n" + body,
+                "summary.json": json_bytes([_summarize(d) for d in data]),
+                "manifest.json": json_bytes(manifest), "figure.png": buf.getvalue()}
+    # the four files of a figure are replaced together (write_outputs), never a mix
+    write_outputs(folder, {name: (lambda p, b=b: p.write_bytes(b))
+                           for name, b in contents.items()})
