@@ -8,6 +8,14 @@ state of a state-space model and filters it from the robot's actions:
     b_R⁽ᵗ⁾        ~ Dirichlet(κ · b̃_R⁽ᵗ⁾ + ε)     (optional jitter; κ = None: b_R⁽ᵗ⁾ = b̃_R⁽ᵗ⁾)
     a_R⁽ᵗ⁾ | b_R⁽ᵗ⁾ ~ Categorical(softmax(λ_R · util(s⁽ᵗ⁾, b_R⁽ᵗ⁾)))              (Eq. 11)
 
+Rejuvenation. Without jitter b_R⁽ᵗ⁾ = F_t(b_R⁽⁰⁾) is a deterministic function of the
+static b_R⁽⁰⁾ given the shared history (s, a_R, a_H), and the filtering posterior is
+p(b_R⁽⁰⁾ | a_R⁽⁰:ᵗ⁾) ∝ p(b_R⁽⁰⁾) Π_τ π_R(a_R⁽ᵗ⁾ | s⁽ᵗ⁾, F_τ(b_R⁽⁰⁾)). The jitter (the
+paper's literal reading) is an uncorrected random walk on top of it. The alternative,
+:class:`ResampleMove` (Gilks & Berzuini 2001; Chopin 2002), is a Metropolis–Hastings
+move run by the filter after resampling that leaves this posterior invariant (see its
+docstring for the bounded-window approximation).
+
 :class:`TrackerModel` / :class:`TrackerGuide` are the Pyro model/guide pair with
 ``init(state, ...)`` and ``step(state, ...)``; :class:`BatchedSMCFilter` is a subclass
 of :class:`pyro.infer.SMCFilter` that runs one independent filter per episode of a batch
@@ -46,10 +54,18 @@ from .robot import BayesianRobot
 __all__ = [
     "BatchedSMCFilter",
     "BeliefTracker",
+    "HUMAN_GUESSES",
+    "ResampleMove",
     "TrackerGuide",
     "TrackerModel",
+    "alr",
+    "alr_inv",
     "systematic_resample",
 ]
+
+#: how the human's initial estimate b_H⁽⁰⁾ (the centre of the tracker's prior) is set:
+#: "given" (passed to reset) or "random" (drawn from a flat Dirichlet per episode)
+HUMAN_GUESSES = ("given", "random")
 
 
 # --------------------------------------------------------------------- sampling
@@ -151,6 +167,134 @@ class _SeededAtoms(dist.TorchDistribution):
         return self.probs.log()[d.argmin(-1)]
 
 
+# ------------------------------------------------------------- resample-move
+def alr(b: torch.Tensor) -> torch.Tensor:
+    """Additive log-ratio coordinates y_j = log b_j − log b_Θ, ``[..., theta]`` →
+    ``[..., theta − 1]`` (components are floored at the smallest normal float)."""
+    lb = b.clamp_min(torch.finfo(b.dtype).tiny).log()
+    return lb[..., :-1] - lb[..., -1:]
+
+
+def alr_inv(y: torch.Tensor) -> torch.Tensor:
+    """The point of the simplex with log-ratios ``y [..., theta − 1]``: softmax([y, 0]),
+    floored at the smallest normal float (every component stays > 0)."""
+    b = torch.softmax(torch.cat([y, torch.zeros_like(y[..., :1])], -1), -1)
+    return b.clamp_min(torch.finfo(b.dtype).tiny)
+
+
+def weighted_gaussian(y: torch.Tensor, log_w: torch.Tensor, floor: float
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and Cholesky factor of the weighted covariance of a particle cloud.
+
+    Args:
+        y: ``[particle, batch, d]``; log_w: normalised log-weights ``[particle, batch]``.
+        floor: added to the diagonal of the covariance (keeps a degenerate cloud regular).
+    Returns:
+        ``(mean [batch, d], chol [batch, d, d])``.
+    """
+    w = log_w.exp().unsqueeze(-1)  # [N, E, 1]
+    mean = (w * y).sum(0)
+    dev = y - mean
+    cov = torch.einsum("nei,nej->eij", w * dev, dev)
+    cov = cov + floor * torch.eye(y.shape[-1], dtype=y.dtype)
+    return mean, torch.linalg.cholesky(cov)
+
+
+def gaussian_log_density(y: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor
+                         ) -> torch.Tensor:
+    """log N(y; mean, L Lᵀ) up to a constant, ``y [particle, batch, d]``, ``mean [batch, d]``,
+    ``chol [batch, d, d]`` → ``[particle, batch]``."""
+    dev = (y - mean).unsqueeze(-1)  # [N, E, d, 1]
+    z = torch.linalg.solve_triangular(chol.expand(y.shape[0], *chol.shape), dev, upper=False)
+    return -0.5 * z.squeeze(-1).square().sum(-1)
+
+
+def dirichlet_alr_log_density(b: torch.Tensor, concentration: torch.Tensor) -> torch.Tensor:
+    """log density of alr(b) when b ~ Dirichlet(α), up to a constant: Σ_θ α_θ log b_θ
+    (the Dirichlet's Σ (α_θ − 1) log b_θ plus the Jacobian log Π_θ b_θ of alr⁻¹).
+
+    ``b [particle, batch, theta]``, ``concentration [batch, theta]`` → ``[particle, batch]``."""
+    return (concentration * b.clamp_min(torch.finfo(b.dtype).tiny).log()).sum(-1)
+
+
+def _normals(generators, n: int, d: int, dtype) -> torch.Tensor:
+    """``[particle, batch, d]`` standard normal draws, one generator per episode."""
+    return torch.stack([torch.randn((n, d), generator=g, dtype=dtype) for g in generators], 1)
+
+
+def _log_uniforms(generators, n: int, dtype) -> torch.Tensor:
+    """``[particle, batch]`` log U(0, 1] draws, one generator per episode."""
+    u = torch.stack([torch.rand(n, generator=g, dtype=dtype) for g in generators], 1)
+    return torch.log1p(-u)  # U[0, 1) → log of a U(0, 1] draw: finite
+
+
+class ResampleMove:
+    """The resample-move rejuvenation of the tracker (Gilks & Berzuini 2001; Chopin 2002).
+
+    Applies when the tracker has no jitter (κ = None): then b_R⁽ᵗ⁾ = F_{a→t}(b_R⁽ᵃ⁾) is a
+    deterministic function of the belief at any earlier *anchor* step a, given the shared
+    history (s, a_R, a_H), and the filtering posterior of the anchor belief z = b_R⁽ᵃ⁾ is
+
+        π_t(z) ∝ p_a(z) · Π_{τ=a}^{t} π_R(a_R⁽ᵗ⁾ | s⁽ᵗ⁾, F_{a→τ}(z))              (Eq. 11)
+
+    with p_a the law of b_R⁽ᵃ⁾ given a_R⁽⁰:ᵃ⁻¹⁾. After the weighing (and resampling) of
+    every ``every``-th step, each particle makes ``steps`` Metropolis–Hastings moves on z:
+    a Gaussian random walk y' = y + s L ε in additive log-ratio coordinates y = alr(z),
+    with L Lᵀ the covariance of the current particle cloud of y (the same for all particles
+    of an episode, so the proposal is symmetric) and s = ``scale`` · 2.38 / √(Θ − 1); the
+    deterministic updates (the robot's Eq. 6) are replayed from z' to step t, and z' is
+    accepted with probability min(1, π_t(z') / π_t(z)). The particle's own log π_t(z) is
+    carried along (state ``log_lik``), so only the proposal is replayed. An atom prior
+    (exact checks) uses the prior itself as an independence proposal instead.
+
+    Anchors and cost. With ``window=None`` the anchor is step 0 and p_0 is the tracker's
+    prior: the move is exact (π_t-invariant), but a move at step t replays t + 1 steps.
+    With ``window = W`` (1 ≤ W ≤ every) the anchor of the move after step t is
+    a = t − W + 1, so a move replays at most W steps and the mean cost per step is
+    (W / every) planner evaluations of the particle set on top of the filter's own one.
+    Then p_a is only known through the particle cloud at step a; it is replaced by the
+    logistic-normal law whose mean and covariance (in y) are the weighted moments of the
+    predicted cloud at step a (before weighing on a_R⁽ᵃ⁾). That Gaussian summary of the
+    evidence before the window is the one approximation; while the first window reaches
+    step 0 (a ≤ 0) the exact prior is used.
+
+    Args:
+        every: move after the weighing of steps t with (t + 1) divisible by ``every``.
+        window: W, the most steps a move replays (``None``: the whole history, exact).
+        steps: Metropolis–Hastings iterations per move.
+        scale: multiplies the random walk's standard step 2.38 / √(Θ − 1).
+        floor: added to the diagonal of the clouds' covariances (in y units²).
+    """
+
+    def __init__(self, *, every: int = 10, window: int | None = 10, steps: int = 1,
+                 scale: float = 1.0, floor: float = 1e-4):
+        for name, v in (("every", every), ("steps", steps)):
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"ResampleMove {name} must be an integer ≥ 1, got {v!r}")
+        if window is not None and not (isinstance(window, int) and not isinstance(window, bool)
+                                       and 1 <= window <= every):
+            raise ValueError(
+                f"ResampleMove window must be None or an integer in [1, every = {every}], "
+                f"got {window!r}")
+        for name, v in (("scale", scale), ("floor", floor)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"ResampleMove {name} must be a finite number > 0, got {v!r}")
+        self.every, self.window, self.steps = every, window, steps
+        self.scale, self.floor = float(scale), float(floor)
+
+    def __repr__(self) -> str:
+        return (f"ResampleMove(every={self.every}, window={self.window}, steps={self.steps}, "
+                f"scale={self.scale}, floor={self.floor})")
+
+    def is_move_step(self, t: int) -> bool:
+        """Whether a move follows the weighing of step t."""
+        return (t + 1) % self.every == 0
+
+    def is_anchor_step(self, t: int) -> bool:
+        """Whether step t (t ≥ 1) is the anchor of the next move (window mode only)."""
+        return self.window is not None and t >= 1 and (t + self.window) % self.every == 0
+
+
 # ------------------------------------------------------------------ model/guide
 class TrackerModel:
     """Pyro model of the robot's belief as seen by the human (Eqs. 10–11).
@@ -159,7 +303,14 @@ class TrackerModel:
         robot: the human's model of the robot (its planner, β_R, update rule, λ_R).
         kappa: jitter concentration κ of Dirichlet(κ·b̃ + ε); ``None`` disables jitter.
         jitter_floor: ε of the jitter Dirichlet.
+
+    Hooks for subclasses (the differentiable tracker): :attr:`dirichlet_cls`, the seeded
+    Dirichlet the jitter draws from, and :attr:`beta_r`, the β_R its robot plans with
+    (``None``: the robot's own).
     """
+
+    dirichlet_cls = _SeededDirichlet
+    beta_r = None
 
     def __init__(self, robot: BayesianRobot, *, kappa: float | None = 200.0,
                  jitter_floor: float = 1e-3):
@@ -192,9 +343,9 @@ class TrackerModel:
         cached = ctx.get("_jitter")
         if cached is not None and cached[0] is state["b_R"]:
             return cached[1]
-        b_pred = self.transition(state, prev_a_h)
-        d = _SeededDirichlet(self.kappa * b_pred + self.jitter_floor, ctx["generators"],
-                             validate_args=False)
+        b_pred = self.transition(state, prev_a_h)  # Eq. 10
+        d = self.dirichlet_cls(self.kappa * b_pred + self.jitter_floor, ctx["generators"],
+                               validate_args=False)
         ctx["_jitter"] = (state["b_R"], d)
         return d
 
@@ -243,11 +394,39 @@ class TrackerModel:
         """
         if plan is None:
             # all particles of an episode share s⁽ᵗ⁾: grouped evaluation [batch, particle, ...]
-            plan = self.robot.plan_grouped(s, b.transpose(0, 1))
+            plan = self.robot.plan_grouped(s, b.transpose(0, 1), beta_r=self.beta_r)
         # softmax(λ_R · util): Categorical normalises the logits itself
         logits = (self.robot.soft_rationality * plan.util).transpose(0, 1)  # [particle, batch, AR]
         ll = self.robot.human_log_lik(plan, a_r[:, None])  # [batch, particle, AH, Θ]
         return dist.Categorical(logits=logits, validate_args=False), ll.transpose(0, 1)
+
+    def replay(self, b0: torch.Tensor, states: torch.Tensor, actions_r: torch.Tensor,
+               actions_h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Replay the deterministic model (no jitter) from beliefs ``b0`` at an anchor step a
+        over the recorded steps a … t (the move of :class:`ResampleMove`):
+
+            b⁽ᵃ⁾ = b0,  log L = Σ_{τ=a}^{t} log π_R(a_R⁽ᵗ⁾ | s⁽ᵗ⁾, b⁽ᵗ⁾)           (Eq. 11)
+            b⁽ᵗ⁺¹⁾ = update(b⁽ᵗ⁾, s⁽ᵗ⁾, a_R⁽ᵗ⁾, a_H⁽ᵗ⁾)                 (Eq. 10, τ < t)
+
+        The same :meth:`observation` and update as the filter's steps, so a replay of a
+        particle's own anchor belief gives its path and log-likelihood.
+
+        Args:
+            b0: ``[particle, batch, theta]``.
+            states, actions_r: s⁽ᵃ:ᵗ⁾, a_R⁽ᵃ:ᵗ⁾, ``[batch, time]``; actions_h: a_H⁽ᵃ:ᵗ⁻¹⁾,
+                ``[batch, time − 1]``.
+        Returns:
+            ``(b⁽ᵗ⁾ [particle, batch, theta], log π(a_H | s⁽ᵗ⁾, b⁽ᵗ⁾, a_R⁽ᵗ⁾, θ)
+            [particle, batch, AH, theta], log L [particle, batch])``.
+        """
+        b, log_lik = b0, torch.zeros(b0.shape[:-1], dtype=b0.dtype)
+        steps = states.shape[1]
+        for tau in range(steps):
+            obs, ll = self.observation(states[:, tau], b, actions_r[:, tau])
+            log_lik = log_lik + obs.log_prob(actions_r[:, tau])
+            if tau < steps - 1:
+                b = self.transition({"b_R": b, "human_log_lik": ll}, actions_h[:, tau])
+        return b, ll, log_lik
 
     # The same model without Pyro's tracing: identical draws and weights, used by the
     # "fused" backend of BeliefTracker (tests check it matches the SMCFilter run exactly).
@@ -296,7 +475,10 @@ class BatchedSMCFilter(SMCFilter):
     Differences from the stock filter: log-weights are ``[particle, batch]``; the ESS test
     and systematic resampling run per batch element with uniforms from explicit
     generators; each step records the ESS before resampling (:attr:`last_ess`,
-    ``[batch]``) and the log-evidence increment log Σ_i w̄_i p(y|x_i) (:attr:`log_evidence`).
+    ``[batch]``) and the log-evidence increment log Σ_i w̄_i p(y|x_i) (:attr:`log_evidence`);
+    with ``move`` a :class:`ResampleMove` step follows the resampling of every
+    ``move.every``-th step (the model must have no jitter). The move needs the shared
+    history: :meth:`record_step` and :meth:`record_human_action` feed it.
 
     Args:
         model, guide: objects with ``init(state, ...)`` / ``step(state, ...)``.
@@ -304,11 +486,18 @@ class BatchedSMCFilter(SMCFilter):
         batch_size: number of independent episodes.
         generators: one ``torch.Generator`` per batch element (resampling draws).
         ess_threshold: resample when ESS < threshold · N_b (1.0: every step, as the paper).
+        move: the resample-move rejuvenation (``None``: none).
+
+    Hooks for subclasses: :meth:`_ancestors` and :meth:`_resampled_log_weights` (how
+    ancestors are drawn and what weight a copy gets) and :attr:`_grad_resampling` (whether
+    resampling runs in the autograd graph).
     """
+
+    _grad_resampling = False
 
     def __init__(self, model, guide, num_particles: int, batch_size: int, *,
                  generators: Sequence[torch.Generator], ess_threshold: float = 1.0,
-                 dtype: torch.dtype = torch.float32):
+                 dtype: torch.dtype = torch.float32, move: ResampleMove | None = None):
         if not (isinstance(num_particles, int) and num_particles >= 1):
             raise ValueError(f"num_particles must be an integer ≥ 1, got {num_particles!r}")
         if not (0 < ess_threshold <= 1):
@@ -318,22 +507,67 @@ class BatchedSMCFilter(SMCFilter):
                 f"need one generator per batch element: {batch_size} expected, "
                 f"{len(generators)} given"
             )
+        if move is not None and getattr(model, "kappa", None) is not None:
+            raise ValueError("a ResampleMove needs a model without jitter (kappa=None)")
         super().__init__(model, guide, num_particles, max_plate_nesting=1,
                          ess_threshold=ess_threshold)
         self.batch_size = batch_size
         self.generators = list(generators)
         self.dtype = dtype
+        self.move = move
         self.state = SMCState(num_particles)
         # normalised log-weights: logsumexp over particles is 0 (uniform to start)
         self.state._log_weights = torch.full((num_particles, batch_size),
                                              -math.log(num_particles), dtype=dtype)
         self.log_evidence = torch.zeros(batch_size, dtype=dtype)
         self.last_ess = torch.full((batch_size,), float(num_particles), dtype=dtype)
+        #: acceptance rate of the last move per episode (NaN before the first move)
+        self.last_accept = torch.full((batch_size,), float("nan"), dtype=dtype)
+        #: number of weighed observations so far (the next step's index t)
+        self.num_steps = 0
+        self._initialised = False
+        self._ctx = None
+        # the shared history (s⁽ᵗ⁾, a_R⁽ᵗ⁾, a_H⁽ᵗ⁾), each a list of [batch] tensors
+        self._hist_s: list[torch.Tensor] = []
+        self._hist_ar: list[torch.Tensor] = []
+        self._hist_ah: list[torch.Tensor] = []
+        self._anchor_t = 0
+        self._anchor = None  # None: the prior; else (mean [batch, d], chol [batch, d, d])
+
+    # ------------------------------------------------------------ history
+    def record_step(self, state: torch.Tensor, action_r: torch.Tensor) -> None:
+        """Remember s⁽ᵗ⁾, a_R⁽ᵗ⁾ ``[batch]`` of the step about to be weighed (moves only)."""
+        if self.move is not None:
+            self._hist_s.append(torch.as_tensor(state, dtype=torch.long).reshape(-1)
+                                .expand(self.batch_size))
+            self._hist_ar.append(torch.as_tensor(action_r, dtype=torch.long).reshape(-1)
+                                 .expand(self.batch_size))
+
+    def record_human_action(self, action_h: torch.Tensor) -> None:
+        """Remember a_H⁽ᵗ⁾ ``[batch]`` (moves only)."""
+        if self.move is not None:
+            self._hist_ah.append(torch.as_tensor(action_h, dtype=torch.long).reshape(-1)
+                                 .expand(self.batch_size))
+
+    # ------------------------------------------------------------ weighing
+    def init(self, ctx, *args, **kwargs):
+        self._ctx = ctx
+        self._check_move_prior(ctx)
+        super().init(ctx, *args, **kwargs)
+
+    def step(self, ctx, *args, **kwargs):
+        self._ctx = ctx
+        super().step(ctx, *args, **kwargs)
+
+    def _check_move_prior(self, ctx) -> None:
+        if (self.move is not None and self.move.window is not None
+                and isinstance(ctx["prior"], _SeededAtoms)):
+            raise ValueError("a ResampleMove with an atom prior needs window=None (exact)")
 
     @torch.no_grad()
     def _update_weights(self, model_trace, guide_trace):
         # w_t ← w_{t−1} · p(y_t | z_t) · p(z_t | z_{t−1}) / q(z_t), per batch element
-        self._accumulate(self._log_increment(model_trace, guide_trace))
+        self._weigh(self._log_increment(model_trace, guide_trace))
 
     def _log_increment(self, model_trace, guide_trace) -> torch.Tensor:
         """log p(y_t | z_t) + log p(z_t | z_{t−1}) − log q(z_t), ``[particle, batch]``."""
@@ -356,6 +590,36 @@ class BatchedSMCFilter(SMCFilter):
                 inc = inc + site["fn"].log_prob(site["value"]).reshape(n, e, -1).sum(-1)
         return inc
 
+    def _weigh(self, inc: torch.Tensor) -> None:
+        """The weighing of one step (or of the prior draw, the first call): the move's
+        bookkeeping, then :meth:`_accumulate`."""
+        if self.move is not None:
+            self._track_anchor(inc)
+        if self._initialised:
+            self.num_steps += 1
+        self._initialised = True
+        self._accumulate(inc)
+
+    @torch.no_grad()
+    def _track_anchor(self, inc: torch.Tensor) -> None:
+        """Per particle: the belief at the anchor step (``b_anchor``) and the log-likelihood
+        of the robot's actions since then (``log_lik``), ``[particle, batch(, theta)]``."""
+        st, t = self.state, self.num_steps
+        if not self._initialised:  # the prior draw: the anchor is step 0, exact prior
+            dict.__setitem__(st, "b_anchor", st["b_R"])
+            dict.__setitem__(st, "log_lik", torch.zeros_like(st._log_weights))
+            return
+        if self.move.is_anchor_step(t):
+            # the predicted cloud at step t (weights before weighing on a_R⁽ᵗ⁾) stands for
+            # the law of b_R⁽ᵗ⁾ given a_R⁽⁰:ᵗ⁻¹⁾: its Gaussian summary in alr coordinates
+            b = st["b_R"]
+            self._anchor = weighted_gaussian(alr(b), st._log_weights, self.move.floor)
+            self._anchor_t = t
+            dict.__setitem__(st, "b_anchor", b)
+            dict.__setitem__(st, "log_lik", inc)
+        else:
+            dict.__setitem__(st, "log_lik", st["log_lik"] + inc)
+
     @torch.no_grad()
     def _accumulate(self, inc: torch.Tensor) -> None:
         """log w ← log w + inc (``[particle, batch]``); log Ẑ += log Σ_i w̄_i exp(inc_i)."""
@@ -366,24 +630,39 @@ class BatchedSMCFilter(SMCFilter):
         self.log_evidence = self.log_evidence + after
         self.state._log_weights = lw - after
 
-    def init_fused(self, *args, **kwargs):
+    def init_fused(self, ctx, *args, **kwargs):
         """:meth:`init` running the model's tensor code directly (no Pyro tracing)."""
-        self.model.init_fused(self.state, *args, **kwargs)
-        self._accumulate(torch.zeros_like(self.state._log_weights))
+        self._ctx = ctx
+        self._check_move_prior(ctx)
+        self.model.init_fused(self.state, ctx, *args, **kwargs)
+        self._weigh(torch.zeros_like(self.state._log_weights))
         self._maybe_importance_resample()
 
-    def step_fused(self, *args, **kwargs):
+    def step_fused(self, ctx, *args, **kwargs):
         """:meth:`step` running the model's tensor code directly (no Pyro tracing); the
         bootstrap guide proposes from the model, so the increment is the observation term."""
-        self._accumulate(self.model.step_fused(self.state, *args, **kwargs))
+        self._ctx = ctx
+        self._weigh(self.model.step_fused(self.state, ctx, *args, **kwargs))
         self._maybe_importance_resample()
 
-    @torch.no_grad()
+    # ---------------------------------------------------------- resampling
     def _maybe_importance_resample(self):
         if not self.state:
             return
+        if self._grad_resampling:
+            self._resample()
+        else:
+            with torch.no_grad():
+                self._resample()
+        if (self.move is not None and self.num_steps > 0
+                and self.move.is_move_step(self.num_steps - 1)):
+            self._move()
+
+    def _resample(self) -> None:
+        """Systematic resampling (Eqs. 12–13) of the episodes whose ESS is below the
+        threshold; records :attr:`last_ess`."""
         lw = self.state._log_weights
-        probs = lw.exp()  # normalised weights [particle, batch]
+        probs = lw.detach().exp()  # normalised weights [particle, batch]
         ess = 1.0 / (probs * probs).sum(0)
         self.last_ess = ess
         need = ess < self.ess_threshold * self.num_particles * (1 - 1e-6)
@@ -392,16 +671,76 @@ class BatchedSMCFilter(SMCFilter):
         u = _uniforms(self.generators, probs.dtype)
         if not bool(need.any()):
             return
-        idx = systematic_resample(probs.T, u).T  # ancestors [particle, batch]
-        every = bool(need.all())
-        if not every:
-            ident = torch.arange(self.num_particles).unsqueeze(-1).expand_as(idx)
-            idx = torch.where(need, idx, ident)
+        idx = self._ancestors(lw, probs, u)  # [particle, batch]
+        ident = torch.arange(self.num_particles).unsqueeze(-1).expand_as(idx)
+        idx = torch.where(need, idx, ident)
         for key, value in list(self.state.items()):
             index = idx.view(idx.shape + (1,) * (value.dim() - 2)).expand_as(value)
             dict.__setitem__(self.state, key, value.gather(0, index))
-        uniform = torch.full_like(lw, -math.log(self.num_particles))
-        self.state._log_weights = uniform if every else torch.where(need, uniform, lw)
+        self.state._log_weights = torch.where(need, self._resampled_log_weights(lw, idx), lw)
+
+    def _ancestors(self, log_weights, probs, uniform) -> torch.Tensor:
+        """Ancestor indices ``[particle, batch]`` from normalised ``probs`` (systematic)."""
+        return systematic_resample(probs.T, uniform).T
+
+    def _resampled_log_weights(self, log_weights, idx) -> torch.Tensor:
+        """Log-weights of the copies (uniform: log 1/N), ``[particle, batch]``."""
+        return torch.full_like(log_weights, -math.log(self.num_particles))
+
+    # ---------------------------------------------------------------- move
+    @torch.no_grad()
+    def _move(self) -> None:
+        """The Metropolis–Hastings move of :class:`ResampleMove` for every particle of
+        every episode at once (after the weighing and resampling of step t)."""
+        mv, st = self.move, self.state
+        n, gens, dtype = self.num_particles, self.generators, self.dtype
+        t, a = self.num_steps - 1, self._anchor_t
+        if len(self._hist_s) != t + 1 or len(self._hist_ah) < t:
+            raise RuntimeError("the move needs the history: record_step before every step "
+                               "and record_human_action after it")
+        z, log_lik = st["b_anchor"], st["log_lik"]
+        d = z.shape[-1] - 1
+        if d == 0:
+            return
+        states = torch.stack(self._hist_s[a:t + 1], 1)  # [batch, time]
+        actions_r = torch.stack(self._hist_ar[a:t + 1], 1)
+        actions_h = (torch.stack(self._hist_ah[a:t], 1) if t > a
+                     else torch.zeros(self.batch_size, 0, dtype=torch.long))
+        prior = self._ctx["prior"]
+        atoms = self._anchor is None and isinstance(prior, _SeededAtoms)
+
+        def anchor_log_density(b):
+            if atoms:
+                return torch.zeros(b.shape[:-1], dtype=dtype)
+            if self._anchor is None:  # Dirichlet prior at step 0
+                return dirichlet_alr_log_density(b, prior.concentration)
+            return gaussian_log_density(alr(b), *self._anchor)
+
+        log_p = anchor_log_density(z)
+        accepted = torch.zeros_like(log_lik)
+        step = mv.scale * 2.38 / math.sqrt(d)
+        for _ in range(mv.steps):
+            if atoms:  # independence proposal from the prior: ratio = likelihood ratio
+                z_new = prior.expand((n, self.batch_size)).sample()
+            else:  # random walk in alr coordinates, scaled by the cloud's covariance
+                y = alr(z)
+                _, chol = weighted_gaussian(y, st._log_weights, mv.floor)
+                eps = _normals(gens, n, d, dtype).unsqueeze(-1)  # [N, E, d, 1]
+                z_new = alr_inv(y + step * (chol @ eps).squeeze(-1))
+            log_p_new = anchor_log_density(z_new)
+            b_new, hl_new, ll_new = self.model.replay(z_new, states, actions_r, actions_h)
+            log_ratio = log_p_new + ll_new - log_p - log_lik
+            acc = _log_uniforms(gens, n, dtype) < log_ratio  # [N, E]
+            z = torch.where(acc[..., None], z_new, z)
+            log_p = torch.where(acc, log_p_new, log_p)
+            log_lik = torch.where(acc, ll_new, log_lik)
+            dict.__setitem__(st, "b_R", torch.where(acc[..., None], b_new, st["b_R"]))
+            dict.__setitem__(st, "human_log_lik",
+                             torch.where(acc[..., None, None], hl_new, st["human_log_lik"]))
+            accepted = accepted + acc.to(dtype)
+        dict.__setitem__(st, "b_anchor", z)
+        dict.__setitem__(st, "log_lik", log_lik)
+        self.last_accept = accepted.mean(0) / mv.steps
 
     def get_empirical(self):
         raise NotImplementedError(
@@ -442,7 +781,11 @@ class BeliefTracker:
         jitter_floor: ε of the jitter Dirichlet.
         prior_concentration: ``None`` for a flat Dirichlet prior; a float c for
             Dirichlet(c · b_H⁽⁰⁾ + ε) around the human's initial guess.
-        ess_threshold: resample when ESS < threshold · N_b.
+        ess_threshold: resample when ESS < threshold · N_b (1: every step, the paper's).
+        move: a :class:`ResampleMove` rejuvenation (needs ``kappa=None``); ``None``: none.
+        human_guess: ``"given"`` (the ``initial_guess`` of :meth:`reset`) or ``"random"``:
+            b_H⁽⁰⁾ ~ Dirichlet(1, …, 1) drawn per episode from its generator at reset (the
+            Fig. 4 setting; needs ``prior_concentration``).
         backend: ``"pyro"`` runs :class:`TrackerModel`/:class:`TrackerGuide` through
             ``SMCFilter.step`` (Pyro traces and replays every site); ``"fused"`` (default)
             runs the same model code without the tracing. Both give identical particles,
@@ -453,6 +796,7 @@ class BeliefTracker:
     def __init__(self, robot: BayesianRobot, *, num_particles: int = 100,
                  kappa: float | None = 200.0, jitter_floor: float = 1e-3,
                  prior_concentration: float | None = None, ess_threshold: float = 1.0,
+                 move: ResampleMove | None = None, human_guess: str = "given",
                  backend: str = "fused"):
         if not (isinstance(num_particles, int) and num_particles >= 1):
             raise ValueError(f"num_particles must be an integer ≥ 1, got {num_particles!r}")
@@ -461,6 +805,19 @@ class BeliefTracker:
         self.backend = backend
         if prior_concentration is not None and not prior_concentration > 0:
             raise ValueError(f"prior_concentration must be > 0, got {prior_concentration!r}")
+        if move is not None and not isinstance(move, ResampleMove):
+            raise ValueError(f"move must be a ResampleMove or None, got {move!r}")
+        if move is not None and kappa is not None:
+            raise ValueError("move (resample-move) and jitter (kappa) exclude each other: "
+                             "set kappa=None with a ResampleMove")
+        if human_guess not in HUMAN_GUESSES:
+            raise ValueError(f"human_guess must be one of {HUMAN_GUESSES}, got {human_guess!r}")
+        if human_guess == "random" and prior_concentration is None:
+            raise ValueError("human_guess='random' needs prior_concentration (the tracker's "
+                             "prior is Dirichlet(c · b_H⁽⁰⁾ + ε) around the guess)")
+        self.move = move
+        self.human_guess = human_guess
+        self.initial_guess: torch.Tensor | None = None
         self.robot = robot
         self.num_particles = num_particles
         self.prior_concentration = prior_concentration
@@ -479,11 +836,13 @@ class BeliefTracker:
         Args:
             generators: one generator per episode.
             initial_guess: b_H⁽⁰⁾ ``[batch, theta]``, the centre of the Dirichlet prior
-                when ``prior_concentration`` is set.
+                when ``prior_concentration`` is set (drawn here with
+                ``human_guess="random"``; kept in :attr:`initial_guess`).
             atoms: ``(atoms [atom, theta], probs [atom])``: a finite prior (exact checks).
         """
         game = self.robot.game
         E, TH, dtype = len(generators), game.num_thetas, game.dtype
+        self.initial_guess = None
         if atoms is not None:
             a, p = (torch.as_tensor(x) for x in atoms)
             if a.dim() != 2 or a.shape[-1] != TH or p.shape != a.shape[:1]:
@@ -495,6 +854,13 @@ class BeliefTracker:
         elif self.prior_concentration is None:
             prior = _SeededDirichlet(torch.ones(E, TH, dtype=dtype), generators)
         else:
+            if self.human_guess == "random":
+                if initial_guess is not None:
+                    raise ValueError("human_guess='random' draws the initial guess itself; "
+                                     "do not pass initial_guess")
+                ones = torch.ones(TH, dtype=dtype)
+                initial_guess = torch.stack(
+                    [torch._sample_dirichlet(ones, generator=g) for g in generators])
             if initial_guess is None:
                 raise ValueError("prior_concentration needs initial_guess [batch, theta]")
             guess = torch.as_tensor(initial_guess, dtype=dtype)
@@ -505,6 +871,7 @@ class BeliefTracker:
                     f"got {tuple(guess.shape)}"
                 )
             guess = guess.expand(E, TH)
+            self.initial_guess = guess
             conc = self.prior_concentration * guess + self.model.jitter_floor
             prior = _SeededDirichlet(conc, generators)
         self._ctx = {"batch_size": E, "generators": list(generators), "prior": prior}
@@ -520,7 +887,7 @@ class BeliefTracker:
         """The SMC filter run by :meth:`reset` (subclasses swap in their own)."""
         return BatchedSMCFilter(
             self.model, self.guide, self.num_particles, batch_size, generators=generators,
-            ess_threshold=self.ess_threshold, dtype=self.robot.game.dtype,
+            ess_threshold=self.ess_threshold, dtype=self.robot.game.dtype, move=self.move,
         )
 
     def _require(self):
@@ -537,6 +904,7 @@ class BeliefTracker:
             action_r: a_R⁽ᵗ⁾ ``[batch]``.
         """
         f = self._require()
+        f.record_step(state, action_r)
         with flush_denormal():
             if self.backend == "pyro":
                 f.step(self._ctx, state, action_r, self._prev_a_h)
@@ -579,6 +947,7 @@ class BeliefTracker:
     def record_human_action(self, action_h: torch.Tensor) -> None:
         """Remember a_H⁽ᵗ⁾ ``[batch]``: the next :meth:`observe` predicts with it (Eq. 10)."""
         self._prev_a_h = torch.as_tensor(action_h, dtype=torch.long)
+        self._require().record_human_action(self._prev_a_h)
 
     # ----------------------------------------------------------------- views
     @property
@@ -595,6 +964,12 @@ class BeliefTracker:
     def ess(self) -> torch.Tensor:
         """ESS of the last weighting, before resampling, ``[batch]``."""
         return self._require().last_ess
+
+    @property
+    def acceptance(self) -> torch.Tensor:
+        """Acceptance rate of the last resample-move per episode, ``[batch]`` (NaN before
+        the first move or without moves)."""
+        return self._require().last_accept
 
     @property
     def log_evidence(self) -> torch.Tensor:

@@ -22,6 +22,11 @@ soft robot policy of Eq. 11). :class:`DifferentiableSMCFilter` keeps them in the
   through the prediction of Eq. 10. The jitter Dirichlet is reparameterised with
   implicit reparameterisation gradients (Figurnov et al. 2018) because the draw the stock
   tracker uses, ``torch._sample_dirichlet``, has no derivative.
+* no resample-move: the differentiable filter does not rejuvenate by MCMC (an MH
+  accept/reject step is not differentiable in β_R); it runs the jitter model or the
+  exact no-jitter model. Model and resampling differ from the stock tracker only
+  through the parent's hooks (``dirichlet_cls``, ``beta_r``, ``_ancestors``,
+  ``_resampled_log_weights``, ``_grad_resampling``).
 
 :func:`exact_atom_tracker` is the exact counterpart when the human's prior over b_R⁽⁰⁾ is a
 finite set of atoms and there is no jitter: each atom follows the robot's update
@@ -34,7 +39,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import pyro.distributions as dist
 import torch
 
 from ..robot import BayesianRobot
@@ -45,7 +49,6 @@ from ..tracker import (
     TrackerModel,
     _check_alive,
     _SeededDirichlet,
-    _uniforms,
     systematic_resample,
 )
 
@@ -108,26 +111,10 @@ class ReparamSeededDirichlet(_SeededDirichlet):
 class _DiffTrackerModel(TrackerModel):
     """:class:`TrackerModel` whose robot plans with :attr:`beta_r` (``None``: the robot's
     own β_R; else a float, a 0-d tensor that may require grad, or ``[batch]``) and whose
-    jitter Dirichlet is reparameterised."""
+    jitter Dirichlet is reparameterised (both through the parent's hooks)."""
 
+    dirichlet_cls = ReparamSeededDirichlet
     beta_r = None
-
-    def jitter_dist(self, state, prev_a_h, ctx):
-        cached = ctx.get("_jitter")
-        if cached is not None and cached[0] is state["b_R"]:
-            return cached[1]
-        b_pred = self.transition(state, prev_a_h)  # Eq. 10, in the graph
-        d = ReparamSeededDirichlet(self.kappa * b_pred + self.jitter_floor, ctx["generators"],
-                                   validate_args=False)
-        ctx["_jitter"] = (state["b_R"], d)
-        return d
-
-    def observation(self, s, b, a_r, plan=None):
-        if plan is None:
-            plan = self.robot.plan_grouped(s, b.transpose(0, 1), beta_r=self.beta_r)
-        logits = (self.robot.soft_rationality * plan.util).transpose(0, 1)  # Eq. 11
-        ll = self.robot.human_log_lik(plan, a_r[:, None])  # [batch, particle, AH, Θ]
-        return dist.Categorical(logits=logits, validate_args=False), ll.transpose(0, 1)
 
 
 # ---------------------------------------------------------------------- filter
@@ -176,7 +163,7 @@ class DifferentiableSMCFilter(BatchedSMCFilter):
 
     def _update_weights(self, model_trace, guide_trace):
         # the parent's increment, outside torch.no_grad so it stays in the graph
-        self._accumulate(self._log_increment(model_trace, guide_trace))
+        self._weigh(self._log_increment(model_trace, guide_trace))
 
     def _accumulate(self, inc: torch.Tensor) -> None:
         # W_t^i = W_{t−1}^i · p(a_R⁽ᵗ⁾ | b_R^(t,i))   (Eq. 11), in the graph
@@ -186,42 +173,32 @@ class DifferentiableSMCFilter(BatchedSMCFilter):
         self._offset = self._offset + shift
         self.state._log_weights = lw - shift
 
-    def _maybe_importance_resample(self):
-        if not self.state:
-            return
-        lw = self.state._log_weights  # [particle, batch], logsumexp = 0 in value
-        probs = lw.detach().exp()  # as the parent: normalised weights
-        ess = 1.0 / (probs * probs).sum(0)
-        self.last_ess = ess
-        need = ess < self.ess_threshold * self.num_particles * (1 - 1e-6)
-        u = _uniforms(self.generators, probs.dtype)  # one draw per episode, always
-        if not bool(need.any()):
-            return
-        n, cols = self.num_particles, torch.arange(self.batch_size)
+    # resampling in the graph: the parent's systematic resampling with two hooks
+    _grad_resampling = True
+
+    def _ancestors(self, log_weights, probs, uniform):
+        if self.resampling == "soft":  # ancestors from α w̄ + (1 − α)/N
+            return systematic_resample(self._soft_mixture(log_weights).detach().T, uniform).T
+        return super()._ancestors(log_weights, probs, uniform)
+
+    def _soft_mixture(self, log_weights):
+        """q = α w̄ + (1 − α)/N of soft resampling, ``[particle, batch]``, in the graph."""
+        w_bar = (log_weights - torch.logsumexp(log_weights, 0)).exp()
+        return self.soft_mixing * w_bar + (1 - self.soft_mixing) / self.num_particles
+
+    def _resampled_log_weights(self, log_weights, idx):
+        lw, cols = log_weights, torch.arange(self.batch_size)
         lse = torch.logsumexp(lw, 0)
-        if self.resampling == "soft":
-            alpha = self.soft_mixing
-            log_wbar = lw - lse
-            q = alpha * log_wbar.exp() + (1 - alpha) / n  # in the graph
-            idx = systematic_resample(q.detach().T, u).T
-        else:
-            idx = systematic_resample(probs.T, u).T
-        ident = torch.arange(n).unsqueeze(-1).expand_as(idx)
-        idx = torch.where(need, idx, ident)
-        for key, value in list(self.state.items()):
-            dict.__setitem__(self.state, key, value[idx, cols])
         lw_a = lw[idx, cols]
         mean_w = (lse - self._log_n).detach()  # log sg(W̄) relative to the offset
         if self.resampling == "scibior-wood":
             # sg(W̄) · W_a / sg(W_a): forward W̄, gradient ∇ log W_a (Ścibior & Wood 2021)
-            new = mean_w + lw_a - lw_a.detach()
-        elif self.resampling == "stop-gradient":
-            new = mean_w.expand_as(lw_a)
-        else:
-            # W̄ · w̄_a / q_a with w̄ the normalised weight (soft resampling)
-            # (E_q[w̄_a / q_a] = 1, so the mean weight W̄ is kept in expectation)
-            new = lse - self._log_n + (lw_a - lse) - q[idx, cols].log()
-        self.state._log_weights = torch.where(need, new, lw)
+            return mean_w + lw_a - lw_a.detach()
+        if self.resampling == "stop-gradient":
+            return mean_w.expand_as(lw_a)
+        # W̄ · w̄_a / q_a with w̄ the normalised weight (soft resampling)
+        # (E_q[w̄_a / q_a] = 1, so the mean weight W̄ is kept in expectation)
+        return lse - self._log_n + (lw_a - lse) - self._soft_mixture(lw)[idx, cols].log()
 
 
 # --------------------------------------------------------------------- wrapper
