@@ -4,6 +4,15 @@ import pytest
 import torch
 
 from pfhdp_torch import BayesianRobot, BeliefSpacePlanner, BeliefTracker, CIRLGame
+from pfhdp_torch.tracker import ResampleMove
+
+# rejuvenation variants: jitter κ, none, resample-move (exact and windowed)
+REJUVENATION = {
+    "none": {"kappa": None},
+    "jitter": {"kappa": 200.0},
+    "move-exact": {"kappa": None, "move": ResampleMove(every=3, window=None, steps=2)},
+    "move-window": {"kappa": None, "move": ResampleMove(every=3, window=2)},
+}
 
 
 def _game(dtype):
@@ -15,9 +24,11 @@ def _game(dtype):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("kappa", [None, 200.0])
+@pytest.mark.parametrize("rejuvenation", list(REJUVENATION))
 @pytest.mark.parametrize("prior", ["flat", "guess", "atoms"])
-def test_fused_equals_pyro_smcfilter(dtype, kappa, prior):
+def test_fused_equals_pyro_smcfilter(dtype, rejuvenation, prior):
+    if prior == "atoms" and rejuvenation == "move-window":
+        pytest.skip("an atom prior needs an exact move (window=None)")
     game = _game(dtype)
     robot = BayesianRobot(BeliefSpacePlanner(game, depth=1), soft_rationality=5.0)
     seeds = [0, 1, 2]
@@ -26,7 +37,7 @@ def test_fused_equals_pyro_smcfilter(dtype, kappa, prior):
              int(torch.randint(0, 3, (), generator=g))) for _ in range(8)]
     runs = {}
     for backend in ("pyro", "fused"):
-        tr = BeliefTracker(robot, num_particles=12, kappa=kappa,
+        tr = BeliefTracker(robot, num_particles=12, **REJUVENATION[rejuvenation],
                            prior_concentration=5.0 if prior == "guess" else None,
                            backend=backend)
         gens = [torch.Generator().manual_seed(s) for s in seeds]
@@ -40,12 +51,14 @@ def test_fused_equals_pyro_smcfilter(dtype, kappa, prior):
         for s, a_r, a_h in hist:
             est = tr.observe(torch.full((3,), s), torch.full((3,), a_r))
             out.append((est.clone(), tr.particles.clone(), tr.weights.clone(), tr.ess.clone(),
-                        tr.log_evidence.clone()))
+                        tr.log_evidence.clone(), tr.acceptance.clone()))
             tr.record_human_action(torch.full((3,), a_h))
         runs[backend] = out
     for a, b in zip(runs["pyro"], runs["fused"]):
         for x, y in zip(a, b):
-            assert torch.equal(x, y)
+            assert torch.equal(x, y) or (x.isnan().all() and y.isnan().all())
+    if "move" in rejuvenation:  # the moves ran and accepted some proposals
+        assert (runs["fused"][-1][-1] > 0).any()
 
 
 def test_backend_is_validated():
