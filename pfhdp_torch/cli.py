@@ -38,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed-start", type=int, default=0)
     s.add_argument("--beta", type=_positive_float, default=None,
                    help="override the human's rationality β of the model file")
+    s.add_argument("--human-guess", choices=("default", "random"), default=None,
+                   help="the human's initial estimate of the robot's belief: 'random' draws "
+                        "it on the simplex per episode (the robot starts uniform); default: "
+                        "the model file's tracker.human_guess")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--traces", metavar="FILE", default=None,
                    help="also write the episodes as human traces (.jsonl or .csv, "
@@ -82,6 +86,8 @@ def _simulate(args) -> int:
     )
 
     cfg = load_model(args.model)
+    if args.human_guess is not None:
+        cfg.tracker.human_guess = args.human_guess
     agents = build_agents(cfg, algo=args.algo, beta=args.beta)
     steps = args.steps or cfg.run.steps
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))

@@ -18,9 +18,16 @@ A model file has the sections below; every key is optional except ``game.env``::
     human_model = "boltzmann"                # or "rational"
     [tracker]
     num_particles = 100                      # N_b
-    kappa = 200.0                            # jitter κ; 0 disables it
+    rejuvenation = "move"                    # "move" (resample-move), "jitter" or "none"
+    kappa = 200.0                            # jitter κ (rejuvenation = "jitter"); 0: none
     jitter_floor = 1e-3
+    move_every = 10                          # a move after every 10th step
+    move_window = 10                         # replay ≤ 10 steps; 0: the whole history
+    move_steps = 1                           # MH iterations per move
+    move_scale = 1.0                         # random-walk step / (2.38 / √(Θ − 1))
+    ess_threshold = 1.0                      # resample when ESS < threshold · N_b
     prior_concentration = 0.0                # 0: flat Dirichlet prior
+    human_guess = "default"                  # "random": b_H⁽⁰⁾ ~ flat Dirichlet per episode
     [run]
     steps = 200
 
@@ -68,12 +75,47 @@ class RobotConfig:
     human_model: str = "boltzmann"
 
 
+#: tracker prior concentration c of Dirichlet(c · b_H⁽⁰⁾ + ε) for ``human_guess = "random"``
+#: when the file leaves ``prior_concentration = 0`` (the value `pfhdp reproduce` uses)
+RANDOM_GUESS_CONCENTRATION = 200.0
+
+
 @dataclass
 class TrackerConfig:
+    """The ``[tracker]`` section: the human's belief-of-belief tracker (docs/model.md §2.5)."""
+
     num_particles: int = 100
+    rejuvenation: str = "move"
     kappa: float = 200.0
     jitter_floor: float = 1e-3
+    move_every: int = 10
+    move_window: int = 10
+    move_steps: int = 1
+    move_scale: float = 1.0
+    ess_threshold: float = 1.0
     prior_concentration: float = 0.0
+    human_guess: str = "default"
+
+    def build(self, robot, **overrides):
+        """The :class:`~pfhdp_torch.tracker.BeliefTracker` of this section for ``robot``
+        (``overrides``: keyword arguments of the tracker that replace the section's)."""
+        from .tracker import BeliefTracker, ResampleMove
+
+        move, kappa = None, None
+        if self.rejuvenation == "move":
+            move = ResampleMove(every=self.move_every, window=self.move_window or None,
+                                steps=self.move_steps, scale=self.move_scale)
+        elif self.rejuvenation == "jitter":
+            kappa = self.kappa or None
+        conc = self.prior_concentration or None
+        guess = "random" if self.human_guess == "random" else "given"
+        if guess == "random" and conc is None:
+            conc = RANDOM_GUESS_CONCENTRATION
+        kw = dict(num_particles=self.num_particles, kappa=kappa, move=move,
+                  jitter_floor=self.jitter_floor, prior_concentration=conc,
+                  ess_threshold=self.ess_threshold, human_guess=guess)
+        kw.update(overrides)
+        return BeliefTracker(robot, **kw)
 
 
 @dataclass
@@ -258,8 +300,30 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
                                    kind=float, minimum=0, strict=True)
     t.prior_concentration = _check_number(f"{where}: [tracker]", "prior_concentration",
                                           t.prior_concentration, kind=float, minimum=0)
+    _check_tracker(f"{where}: [tracker]", t)
     run.steps = _check_number(f"{where}: [run]", "steps", run.steps, kind=int, minimum=1)
     nm = data.get("name", name or (path.stem if path else "model"))
     if not isinstance(nm, str):
         raise ModelFileError(f"{where}: name must be a string, got {nm!r}")
     return ModelConfig(name=nm, game=dict(game), path=path, **sections)
+
+
+def _check_tracker(where: str, t: TrackerConfig) -> None:
+    """Validate the rejuvenation, move, ESS and initial-guess keys of ``[tracker]``."""
+    for key, allowed in (("rejuvenation", ("move", "jitter", "none")),
+                         ("human_guess", ("default", "random"))):
+        if getattr(t, key) not in allowed:
+            raise ModelFileError(f"{where}: {key} must be one of {list(allowed)}, "
+                                 f"got {getattr(t, key)!r}")
+    t.move_every = _check_number(where, "move_every", t.move_every, kind=int, minimum=1)
+    t.move_window = _check_number(where, "move_window", t.move_window, kind=int, minimum=0)
+    if t.move_window > t.move_every:
+        raise ModelFileError(f"{where}: move_window must be ≤ move_every = {t.move_every} "
+                             f"(or 0 for the whole history), got {t.move_window}")
+    t.move_steps = _check_number(where, "move_steps", t.move_steps, kind=int, minimum=1)
+    t.move_scale = _check_number(where, "move_scale", t.move_scale, kind=float, minimum=0,
+                                 strict=True)
+    t.ess_threshold = _check_number(where, "ess_threshold", t.ess_threshold, kind=float,
+                                    minimum=0, strict=True)
+    if t.ess_threshold > 1:
+        raise ModelFileError(f"{where}: ess_threshold must lie in (0, 1], got {t.ess_threshold}")

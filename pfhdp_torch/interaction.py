@@ -207,7 +207,8 @@ def run_interaction(
             generator when ``None``.
         initial_belief: b_R⁽⁰⁾ ``[batch, theta]`` or ``[theta]``; the game's prior by default.
         human_initial_guess: b_H⁽⁰⁾ ``[batch, theta]``, centre of the tracker's prior when
-            its ``prior_concentration`` is set.
+            its ``prior_concentration`` is set; with a tracker whose ``human_guess`` is
+            ``"random"`` it is drawn per seed (and b_R⁽⁰⁾ is uniform unless given).
         human_knows_belief: the oracle: the human plans at b_R itself.
         progress: optional callable ``progress(n)`` called after each step (e.g. a tqdm
             ``update``).
@@ -227,6 +228,8 @@ def run_interaction(
     if ((theta < 0) | (theta >= TH)).any():
         raise ValueError(f"theta must lie in [0, {TH}), got {theta.tolist()}")
     state = torch.stack([torch.multinomial(game.initial, 1, generator=g)[0] for g in gens])
+    if initial_belief is None and getattr(tracker, "human_guess", None) == "random":
+        initial_belief = torch.full((TH,), 1.0 / TH, dtype=dtype)  # Fig. 4: R uniform
     b_r = game.prior if initial_belief is None else torch.as_tensor(initial_belief, dtype=dtype)
     if b_r.shape[-1] != TH:
         raise ValueError(
@@ -240,6 +243,13 @@ def run_interaction(
             f"initial_belief must lie on the simplex over theta, but row {e} is "
             f"{[round(x, 6) for x in b_r[e].tolist()]}"
         )
+    if (tracker is not None and getattr(tracker, "human_guess", None) == "random"
+            and human_initial_guess is None):
+        # the Fig. 4 setting: b_H⁽⁰⁾ random on the simplex, per seed from a generator of
+        # its own (the episode's stream is untouched), as in `pfhdp reproduce`
+        from .experiments.figures import random_initial_guess
+
+        human_initial_guess = torch.stack([random_initial_guess(s, TH, dtype) for s in seeds])
     if tracker is not None:
         tracker.reset(gens, initial_guess=human_initial_guess)
 

@@ -65,11 +65,7 @@ def _build(cfg: ModelConfig, game: CIRLGame, *, beta: float | None, depth_h: int
                           human_model=cfg.robot.human_model)
     tracker = None
     if tracked:
-        t = cfg.tracker
-        tracker = BeliefTracker(
-            robot, num_particles=t.num_particles, kappa=t.kappa or None,
-            jitter_floor=t.jitter_floor, prior_concentration=t.prior_concentration or None,
-        )
+        tracker = cfg.tracker.build(robot)  # [tracker] of the model file
     return Agents(game, human, robot, tracker, human_knows_belief=not tracked)
 
 

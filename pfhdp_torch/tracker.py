@@ -783,9 +783,12 @@ class BeliefTracker:
             Dirichlet(c · b_H⁽⁰⁾ + ε) around the human's initial guess.
         ess_threshold: resample when ESS < threshold · N_b (1: every step, the paper's).
         move: a :class:`ResampleMove` rejuvenation (needs ``kappa=None``); ``None``: none.
-        human_guess: ``"given"`` (the ``initial_guess`` of :meth:`reset`) or ``"random"``:
-            b_H⁽⁰⁾ ~ Dirichlet(1, …, 1) drawn per episode from its generator at reset (the
-            Fig. 4 setting; needs ``prior_concentration``).
+        human_guess: ``"given"`` (the ``initial_guess`` of :meth:`reset`) or ``"random"``,
+            the Fig. 4 setting (needs ``prior_concentration``): b_H⁽⁰⁾ ~ Dirichlet(1, …, 1)
+            per episode. :func:`~pfhdp_torch.interaction.run_interaction` then draws it
+            per seed from a generator of its own (as ``pfhdp reproduce``) and starts the
+            robot uniform; :meth:`reset` without ``initial_guess`` draws it from the
+            episodes' generators.
         backend: ``"pyro"`` runs :class:`TrackerModel`/:class:`TrackerGuide` through
             ``SMCFilter.step`` (Pyro traces and replays every site); ``"fused"`` (default)
             runs the same model code without the tracing. Both give identical particles,
@@ -854,10 +857,7 @@ class BeliefTracker:
         elif self.prior_concentration is None:
             prior = _SeededDirichlet(torch.ones(E, TH, dtype=dtype), generators)
         else:
-            if self.human_guess == "random":
-                if initial_guess is not None:
-                    raise ValueError("human_guess='random' draws the initial guess itself; "
-                                     "do not pass initial_guess")
+            if self.human_guess == "random" and initial_guess is None:
                 ones = torch.ones(TH, dtype=dtype)
                 initial_guess = torch.stack(
                     [torch._sample_dirichlet(ones, generator=g) for g in generators])

@@ -344,8 +344,8 @@ def test_random_human_guess():
     assert torch.equal(alone.initial_guess[0], guess[1])
     with pytest.raises(ValueError, match="prior_concentration"):
         BeliefTracker(robot, kappa=None, human_guess="random")
-    with pytest.raises(ValueError, match="initial_guess"):
-        tr.reset(gens, initial_guess=guess)
+    tr.reset(gens, initial_guess=guess.flip(-1))  # a given guess wins
+    torch.testing.assert_close(tr.initial_guess, guess.flip(-1))
 
 
 def test_move_options_are_validated():
