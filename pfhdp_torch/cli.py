@@ -43,6 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed-start", type=_seed_int, default=0)
     s.add_argument("--beta", type=_rationality, default=None,
                    help="override the human's rationality β of the model file")
+    s.add_argument("--human-guess", choices=("default", "random"), default=None,
+                   help="the human's initial estimate of the robot's belief: 'random' draws "
+                        "it on the simplex per episode (the robot starts uniform); default: "
+                        "the model file's tracker.human_guess")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--traces", metavar="FILE", default=None,
                    help="also write the episodes as human traces (.jsonl or .csv, "
@@ -103,6 +107,8 @@ def _simulate(args) -> int:
         refuse_clobber(traces_path, "--traces", {
             **{f"the run's own output {out / n}": out / n for n in _RUN_FILES},
             f"the model file {cfg.path}": cfg.path})
+    if args.human_guess is not None:
+        cfg.tracker.human_guess = args.human_guess
     steps = args.steps or cfg.run.steps
     last = args.seed_start + args.seeds - 1
     if last > SEED_MAX:
