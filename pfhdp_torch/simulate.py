@@ -29,7 +29,6 @@ from .metrics import convergence_step, difference_theta, mean_se
 from .outputs import write_outputs
 from .planning import BeliefSpacePlanner, value_iteration
 from .robot import BayesianRobot
-from .tracker import BeliefTracker
 
 __all__ = [
     "ALGOS",

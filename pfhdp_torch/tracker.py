@@ -98,9 +98,6 @@ def systematic_resample(probs: torch.Tensor, uniform: torch.Tensor) -> torch.Ten
     return idx.clamp_(max=n - 1)
 
 
-# one U[0, 1) draw per episode (the public helper; the old private name stays importable)
-_uniforms = episode_uniforms
-
 
 class _SeededDirichlet(dist.Dirichlet):
     """Dirichlet whose draws come from per-episode generators (batch dim = -1 of batch_shape).
