@@ -177,3 +177,32 @@ def test_trace_log_likelihood_over_many_games_is_the_sum_over_games():
     torch.testing.assert_close(total.detach(), parts)
     total.backward()
     assert torch.isfinite(beta.grad) and beta.grad != 0
+
+
+def test_map_on_the_exact_path_is_the_posterior_mode_without_adam():
+    """One β, exact likelihood: fit_beta's MAP (Newton from the prior median, no Adam
+    steps) is the mode of the LogNormal(0, 1) prior × the brute-force likelihood in β."""
+    from pfhdp_torch.config import parse_model
+    from pfhdp_torch.inference import fit_beta
+
+    cfg = parse_model({"name": "m", "game": {"env": "maze-v0", "layout": [
+        "######", "#S...#", "#.##G#", "######"], "slip": 0.1}, "human": {"depth": 0}})
+    g = cfg.build_game(torch.float64)
+    gen = torch.Generator().manual_seed(3)
+    from pfhdp_torch.envs.maze import boltzmann_walks
+
+    trs = boltzmann_walks(g, 1.5, num_walks=30, max_steps=30, generator=gen, model="m")
+    ts = TraceSet(trs, g)
+    res = fit_beta(ts, cfg, method="map")
+    assert res.elbo == [] and res.diagnostics["likelihood"] == "exact"
+
+    def log_post(b):  # density of β: LogNormal(0, 1) prior × likelihood
+        return (-math.log(b) - math.log(b) ** 2 / 2
+                + float(_brute_table(g, 0, trs, b).sum()))
+
+    lo, hi = 0.2, 10.0
+    for _ in range(80):  # golden-section search for the mode
+        a, c = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
+        lo, hi = (lo, c) if log_post(a) > log_post(c) else (a, hi)
+    assert res.beta == pytest.approx((lo + hi) / 2, rel=1e-4)
+    assert res.beta_lo < res.beta < res.beta_hi

@@ -661,8 +661,12 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
     """MAP (AutoDelta, then the Laplace approximation on the unconstrained latents) or
     SVI (AutoNormal) on the enumerated Pyro model."""
     steps = num_steps or (100 if method == "map" else 400)
-    v0, sd0, elbo = _run_autoguide(model, method, steps=steps, lr=lr, seed=seed,
-                                   progress=progress)
+    v0 = _exact_newton_start(model) if method == "map" else None
+    if v0 is not None:  # the exact one-β objective: Newton's mode, no Adam needed
+        sd0, elbo = None, []
+    else:
+        v0, sd0, elbo = _run_autoguide(model, method, steps=steps, lr=lr, seed=seed,
+                                       progress=progress)
     diag: dict = {"elbo_final": elbo[-1] if elbo else None}
     notes: list[str] = []
     if method == "map":
@@ -686,6 +690,17 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
     return _Posterior(point=point, mean=mean, lo=lo, hi=hi, draws_u=draws_u,
                       theta_post=theta_post, point_trace=point_trace, v_point=v_hat,
                       diag=diag, notes=notes, elbo=elbo)
+
+
+def _exact_newton_start(model: BetaModel):
+    """The AutoDelta mode of one β on the exact, tracker-free likelihood (deterministic and
+    smooth in log β) by Newton's method from the prior median, or ``None`` (then Adam
+    runs as for every other model) when that does not converge to a maximum."""
+    if model.per_person or getattr(model, "lik", None) is None:
+        return None
+    v0 = torch.tensor([model.prior_loc], dtype=model.game.dtype)
+    v, _, ok = _newton(model, v0, delta=True, steps=40)
+    return v if ok and bool(torch.isfinite(v).all()) else None
 
 
 def _run_autoguide(model: BetaModel, method: str, *, steps: int, lr: float, seed: int,
