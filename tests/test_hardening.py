@@ -493,3 +493,27 @@ def test_bench_threads_smoke(capsys):
         torch.set_num_threads(before)
     out = capsys.readouterr().out
     assert "default / one thread:" in out and "one (1)" in out
+
+
+def test_resource_estimates_scale_with_their_settings():
+    from pfhdp_torch.resources import estimate_fit, estimate_interaction
+
+    game = load_model("chefworld-10x6").build_game()
+    B = game.num_actions_h * game.num_actions_r  # deterministic: K = 1
+
+    def mem(**kw):
+        args = {"depth_h": 1, "depth_r": 1, "num_particles": 100, "episodes": 10,
+                "steps": 200, "rows": False, **kw}
+        return estimate_interaction(game, **args)
+
+    d1, d2 = mem(), mem(depth_h=2, depth_r=2)
+    planner = d1.memory_drivers[0][1], d2.memory_drivers[0][1]
+    assert planner[1] / planner[0] == pytest.approx(B)  # one more level: × |A_H||A_R|K
+    assert d2.seconds > 10 * d1.seconds
+    rows = mem(rows=True).memory - d1.memory
+    assert rows == pytest.approx(10 * 200 * 1000.0)  # ≈ 1 kB per metric row
+    fit = estimate_fit(game, depth_h=1, depth_r=1, num_particles=100, traces=10, steps=200,
+                       passes=100, keep_graph=True)
+    grid = estimate_fit(game, depth_h=1, depth_r=1, num_particles=100, traces=10, steps=200,
+                        passes=100, keep_graph=False)
+    assert fit.memory == pytest.approx(200 * grid.memory)  # the graph keeps every step

@@ -89,7 +89,9 @@ def test_steps_follow_algorithm_1(episode):
     game, agents, res = episode
     arrays = random_game_arrays(31, S, AH, AR, TH, kind="deterministic", terminal=(3,))
     ngame = NaiveGame.from_arrays(**arrays)
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 2.0)
+    plan = agents["robot"].planner  # the human's model of the robot inside Qᵈ (§2.3)
+    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 2.0,
+                         robot_model=plan.robot_model, soft_rationality=plan.soft_rationality)
     for t in range(res.state.shape[1]):
         s, b = res.state[:, t], res.belief_r[:, t]
         a_r, a_h = res.action_r[:, t], res.action_h[:, t]

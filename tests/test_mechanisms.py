@@ -109,7 +109,9 @@ def test_tracker_resamples_by_the_soft_robot_weights(seed):
     u = float(torch.rand((), generator=copy, dtype=F64))  # the resampling draw to come
     # Eq. 11 by hand: w_i ∝ softmax(λ_R · util(s, b_i))[a_R], util from the naive recursion;
     # observe the (s, a_R) whose weights are the most unequal
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 2.0)
+    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), 2.0,
+                         robot_model=planner.robot_model,
+                         soft_rationality=planner.soft_rationality)
 
     def weights(s, a):
         w = []
