@@ -18,6 +18,14 @@ discrepancy and of b_R(θ̂)) and ``alignment.png`` (discrepancy curves ± s.e.)
     python benchmarks/bench_alignment.py [--betas 0.5,1,5,10] [--rejuvenation move,jitter]
         [--particles 100] [--seeds 40] [--steps 500] [--oracle] [--out runs/alignment]
     python benchmarks/bench_alignment.py --smoke      # tiny, to check the script
+
+``--cost`` instead times interaction steps on the model of ``make bench`` (ChefWorld
+10 × 6, one episode, N_b = 100, one thread): today's jitter tracker against resample-move
+trackers (``--moves EVERY:WINDOW,…``), in alternating blocks of 20 steps, and prints the
+*mean* time per step (a move makes every ``every``-th step dearer, so the median would
+hide it) and its ratio to the jitter tracker's.
+
+    python benchmarks/bench_alignment.py --cost [--moves 10:10,10:5,20:5] [--steps 400]
 """
 
 from __future__ import annotations
@@ -55,10 +63,13 @@ def _mean_se(x: torch.Tensor) -> tuple[float, float]:
     return float(x.mean()), se
 
 
-def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps):
-    """One batch of episodes; returns (summary row, curves, per-seed final b_R(θ̂))."""
+def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps, move=None):
+    """One batch of episodes; returns (summary row, curves, per-seed final b_R(θ̂)).
+    ``move = (every, window)`` overrides the model file's move schedule."""
     tcfg = dataclasses.replace(cfg.tracker, rejuvenation=rejuvenation,
                                num_particles=particles, human_guess="random")
+    if move is not None:
+        tcfg = dataclasses.replace(tcfg, move_every=move[0], move_window=move[1])
     cfg = dataclasses.replace(cfg, tracker=tcfg)
     agents = build_agents(cfg, algo=algo, beta=beta, game=game)
     kw = {}
@@ -72,6 +83,8 @@ def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps):
     d_final, bt_final = _window_mean(disc), _window_mean(bt)
     acc = agents.tracker.acceptance if agents.tracker is not None else torch.tensor(float("nan"))
     label = "oracle" if algo == "oracle" else rejuvenation
+    if label == "move":
+        label += f" {tcfg.move_every}:{tcfg.move_window}"
     row = {
         "beta": beta, "tracker": label, "particles": particles if algo != "oracle" else "",
         "seeds": len(seeds), "steps": steps,
@@ -99,10 +112,17 @@ def main(argv=None) -> int:
     p.add_argument("--seed-start", type=int, default=0)
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--oracle", action="store_true", help="also run the oracle human")
+    p.add_argument("--move", default=None,
+                   help="EVERY:WINDOW[,…]: move schedules to run (default: the model file's; "
+                        "WINDOW 0 = the whole history)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default="runs/alignment")
     p.add_argument("--smoke", action="store_true", help="2 seeds, 20 steps, β = 1")
+    p.add_argument("--cost", action="store_true", help="time steps instead (see above)")
+    p.add_argument("--moves", default="10:10,10:5,20:5", help="--cost: EVERY:WINDOW,…")
     args = p.parse_args(argv)
+    if args.cost:
+        return cost(args)
     if args.smoke:
         args.seeds, args.steps, args.betas = 2, 20, [1.0]
     torch.set_num_threads(args.threads)
@@ -119,11 +139,15 @@ def main(argv=None) -> int:
             rows.append(row)
             all_curves.append((row, curves))
             print(json.dumps(row), flush=True)
-        for rej in args.rejuvenation.split(","):
+        schedules = ([tuple(int(x) for x in m.split(":")) for m in args.move.split(",")]
+                     if args.move else [None])
+        runs = [(rej, m) for rej in args.rejuvenation.split(",")
+                for m in (schedules if rej == "move" else [None])]
+        for rej, m in runs:
             for n in args.particles:
                 row, curves, bt_final = run_one(cfg, game, beta=beta, algo="pfhdp",
                                                 rejuvenation=rej, particles=n, seeds=seeds,
-                                                steps=args.steps)
+                                                steps=args.steps, move=m)
                 if oracle_bt is not None:
                     row["bt_minus_oracle"], row["bt_minus_oracle_se"] = _mean_se(
                         bt_final - oracle_bt)
@@ -153,6 +177,53 @@ def main(argv=None) -> int:
     return 0
 
 
+def cost(args) -> int:
+    """Mean time per interaction step, jitter vs resample-move trackers (module docstring)."""
+    from pfhdp_torch._numerics import flush_denormal
+    from pfhdp_torch.interaction import interaction_step
+
+    torch.set_num_threads(args.threads)
+    model = "chefworld-10x6" if args.model == "chefworld-4x3" else args.model
+    steps = 40 if args.smoke else (args.steps if args.steps != 500 else 400)
+    cfg = load_model(model)
+    game = cfg.build_game()
+    n = args.particles[0]
+    variants = {"jitter (κ = 200)": dataclasses.replace(cfg.tracker, rejuvenation="jitter")}
+    for spec in args.moves.split(","):
+        every, window = (int(x) for x in spec.split(":"))
+        variants[f"move every={every} window={window}"] = dataclasses.replace(
+            cfg.tracker, rejuvenation="move", move_every=every, move_window=window)
+    runs = {}
+    for name, tcfg in variants.items():
+        ag = build_agents(dataclasses.replace(cfg, tracker=dataclasses.replace(
+            tcfg, num_particles=n)), algo="pfhdp", game=game)
+        gens = [torch.Generator().manual_seed(0)]
+        ag.tracker.reset(gens)
+        runs[name] = {"ag": ag, "gens": gens, "s": torch.tensor([0]),
+                      "b": game.prior[None].clone(), "times": []}
+    theta = torch.tensor([0])
+    block = 20
+    with torch.no_grad(), flush_denormal():
+        for rnd in range(-1, steps // block):
+            for r in runs.values():
+                for _ in range(block):
+                    t0 = time.perf_counter()
+                    out = interaction_step(human=r["ag"].human, robot=r["ag"].robot,
+                                           tracker=r["ag"].tracker, state=r["s"],
+                                           belief_r=r["b"], theta=theta, generators=r["gens"])
+                    if rnd >= 0:  # the first round warms up
+                        r["times"].append(time.perf_counter() - t0)
+                    r["s"], r["b"] = out.next_state, out.next_belief_r
+    base = None
+    print(f"model {model}: N_b = {n}, d = {cfg.human.depth}, threads = {args.threads}, "
+          f"{steps} timed steps each")
+    for name, r in runs.items():
+        mean = 1e3 * sum(r["times"]) / len(r["times"])
+        base = mean if base is None else base
+        print(f"{name:28s} mean {mean:7.3f} ms/step   ratio to jitter {mean / base:5.2f}")
+    return 0
+
+
 def _plot(all_curves, path: Path, *, title: str) -> None:
     import matplotlib
 
@@ -169,7 +240,7 @@ def _plot(all_curves, path: Path, *, title: str) -> None:
                 continue
             m, s = c[f"{key}_mean"], c[f"{key}_se"]
             (line,) = ax.plot(x, m, label=label, lw=1.2,
-                              ls="--" if row["tracker"] != "move" else "-")
+                              ls="-" if row["tracker"].startswith("move") else "--")
             ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.2)
     axes[0].set_ylabel("‖b_H(b_R) − b_R‖₂")
     axes[1].set_ylabel("b_R(θ̂)")
