@@ -51,8 +51,15 @@ def _game(dtype=F64) -> CIRLGame:
 
 
 def _robot(game, beta_r) -> BayesianRobot:
+    # the default reading: the soft robot (λ_R) also inside the planning, as the reference
     return BayesianRobot(BeliefSpacePlanner(game, depth=DEPTH), beta_r=beta_r,
-                         soft_rationality=LAMBDA_R)
+                         soft_rationality=LAMBDA_R, robot_model="soft")
+
+
+def _naive(beta_r) -> NaiveBeliefQ:
+    ngame = NaiveGame.from_arrays(**_arrays())
+    return NaiveBeliefQ(ngame, naive_value_iteration(ngame), beta_r, robot_model="soft",
+                        soft_rationality=LAMBDA_R)
 
 
 def _history(seed, steps):
@@ -82,12 +89,11 @@ def test_tracker_with_move_converges_to_exact_enumeration(beta_r):
     """Atom prior, no jitter, moves after every second step (independence proposals from
     the prior): the estimate must converge to the exact mixture posterior (naive
     enumeration at the same β_R). Mean absolute error over 20 seeds × 8 steps × 3 θ;
-    Monte-Carlo error ∝ N_b^{-1/2}. Measured (β_R = 1, 0.4, 3): N_b = 10: 0.044, 0.053,
-    0.047; 100: 0.012, 0.018, 0.0084; 1000: 0.0035, 0.0056, 0.0028 (without the move:
-    0.075 / 0.017 / 0.0040, 0.10 / 0.028 / 0.0089, 0.073 / 0.017 / 0.0036); acceptance
-    0.25–0.52."""
-    ngame = NaiveGame.from_arrays(**_arrays())
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), beta_r)
+    Monte-Carlo error ∝ N_b^{-1/2}. Measured (β_R = 1, 0.4, 3): N_b = 10: 0.035, 0.057,
+    0.025; 100: 0.011, 0.018, 0.0083; 1000: 0.0036, 0.0054, 0.0025 (without the move:
+    0.062 / 0.013 / 0.0042, 0.093 / 0.026 / 0.0075, 0.029 / 0.010 / 0.0030); acceptance
+    0.32–0.69."""
+    naive = _naive(beta_r)
     rng = np.random.default_rng(1)
     atoms, probs = rng.dirichlet(np.ones(TH), size=5), rng.dirichlet(2 * np.ones(5))
     history = _history(0, 8)
@@ -113,9 +119,7 @@ def test_replay_matches_naive_reference_at_beta_r_not_one():
     # The move's replay of the deterministic model (the robot's update and the soft robot
     # likelihood) against the pure-Python reference, for random anchor beliefs.
     beta_r = 2.0
-    ngame = NaiveGame.from_arrays(**_arrays())
-    naive = NaiveBeliefQ(ngame, naive_value_iteration(ngame), beta_r)
-    fn = naive.robot_model(DEPTH)
+    fn = _naive(beta_r).robot_model(DEPTH)
     history = _history(3, 5)
     rng = np.random.default_rng(7)
     b0 = rng.dirichlet(np.ones(TH), size=6)
@@ -225,8 +229,8 @@ def test_invariance_case_is_informative(invariance_case):
 
 def test_move_leaves_the_exact_posterior_invariant(invariance_case):
     """KS p-values of b0(θ₀), b0(θ₁) and log L after 5 MH iterations against an independent
-    exact sample (≈ 4960 and 4935 samples); Bonferroni over 3 tests at level 10⁻³.
-    Measured p-values 0.94, 0.40, 0.50 (move seeds 1–4: min 0.19), acceptance 0.32."""
+    exact sample (5447 and 5429 samples); Bonferroni over 3 tests at level 10⁻³.
+    Measured p-values 0.62, 0.12, 0.26 (move seeds 1–4: min 0.21), acceptance 0.33."""
     moved, log_lik, acc = _moved(invariance_case)
     assert acc > 0.2  # the particles really moved
     assert (moved - invariance_case["start"]).abs().sum(-1).gt(1e-9).float().mean() > 0.8
@@ -246,7 +250,7 @@ def _no_jacobian(b, concentration):  # Σ (α − 1) log b: the Dirichlet densit
 def test_invariance_test_rejects_a_broken_move(invariance_case, monkeypatch, mutation):
     """The invariance test must catch a broken move: no MH correction (every proposal
     accepted), the prior term dropped, or the alr Jacobian dropped. Measured min p-values:
-    0 (underflow), 3e-154, 1e-31."""
+    0 (underflow), 2e-126, 5e-35."""
     if mutation == "accept-always":
         monkeypatch.setattr(tracker_mod, "_log_uniforms", _accept_always)
     elif mutation == "no-prior":
