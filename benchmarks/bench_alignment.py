@@ -120,7 +120,12 @@ def main(argv=None) -> int:
     p.add_argument("--smoke", action="store_true", help="2 seeds, 20 steps, β = 1")
     p.add_argument("--cost", action="store_true", help="time steps instead (see above)")
     p.add_argument("--moves", default="10:10,10:5,20:5", help="--cost: EVERY:WINDOW,…")
+    p.add_argument("--replot", metavar="DIR", default=None,
+                   help="only redraw DIR/alignment.png from DIR/curves.csv")
     args = p.parse_args(argv)
+    if args.replot:
+        replot(Path(args.replot), title=f"{args.model}: b_H⁽⁰⁾ random, mean ± s.e.")
+        return 0
     if args.cost:
         return cost(args)
     if args.smoke:
@@ -224,36 +229,62 @@ def cost(args) -> int:
     return 0
 
 
+_STYLES = {"move": "-", "jitter": "--", "none": ":", "oracle": "-."}
+
+
 def _plot(all_curves, path: Path, *, title: str) -> None:
+    """Discrepancy and b_R(θ̂) curves ± s.e.: colour by β (by N_b when one β), line style by
+    tracker (move solid, jitter dashed, none dotted, oracle dash-dotted)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    betas = sorted({row["beta"] for row, _ in all_curves})
+    by_beta = len(betas) > 1
+    keys = betas if by_beta else sorted({row["particles"] for row, _ in all_curves
+                                         if row["particles"] != ""})
+    colours = {k: f"C{i}" for i, k in enumerate(keys)}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for row, c in all_curves:
+        kind = row["tracker"].split()[0]
         label = f"β={row['beta']:g} {row['tracker']}" + (
             f" N_b={row['particles']}" if row["particles"] != "" else "")
+        colour = colours.get(row["beta"] if by_beta else row["particles"], "k")
         x = torch.arange(len(c["disc_mean"]))
         for ax, key in zip(axes, ("disc", "bt")):
-            if key == "disc" and row["tracker"] == "oracle":
+            if key == "disc" and kind == "oracle":
                 continue
             m, s = c[f"{key}_mean"], c[f"{key}_se"]
-            (line,) = ax.plot(x, m, label=label, lw=1.2,
-                              ls="-" if row["tracker"].startswith("move") else "--")
-            ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.2)
+            ax.plot(x, m, label=label, lw=1.2, color=colour, ls=_STYLES.get(kind, "-"))
+            ax.fill_between(x, m - s, m + s, color=colour, alpha=0.15)
     axes[0].set_ylabel("‖b_H(b_R) − b_R‖₂")
     axes[1].set_ylabel("b_R(θ̂)")
     for ax in axes:
         ax.set_xlabel("step")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=2)
+    axes[1].legend(fontsize=6, ncol=2)
     fig.suptitle(title)
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
     tmp.replace(path)
+
+
+def replot(folder: Path, title: str) -> None:
+    """Redraw ``alignment.png`` of a finished run from its ``curves.csv``."""
+    groups: dict = {}
+    with open(folder / "curves.csv", newline="") as fh:
+        for r in csv.DictReader(fh):
+            key = (float(r["beta"]), r["tracker"], int(r["particles"]) if r["particles"] else "")
+            g = groups.setdefault(key, {k: [] for k in ("disc_mean", "disc_se", "bt_mean",
+                                                        "bt_se")})
+            for k in g:
+                g[k].append(float(r[k]))
+    all_curves = [({"beta": b, "tracker": t, "particles": n},
+                   {k: torch.tensor(v) for k, v in g.items()}) for (b, t, n), g in groups.items()]
+    _plot(all_curves, folder / "alignment.png", title=title)
 
 
 if __name__ == "__main__":
