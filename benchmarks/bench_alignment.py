@@ -63,13 +63,16 @@ def _mean_se(x: torch.Tensor) -> tuple[float, float]:
     return float(x.mean()), se
 
 
-def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps, move=None):
+def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps, move=None,
+            ess_threshold=None):
     """One batch of episodes; returns (summary row, curves, per-seed final b_R(θ̂)).
     ``move = (every, window)`` overrides the model file's move schedule."""
     tcfg = dataclasses.replace(cfg.tracker, rejuvenation=rejuvenation,
                                num_particles=particles, human_guess="random")
     if move is not None:
         tcfg = dataclasses.replace(tcfg, move_every=move[0], move_window=move[1])
+    if ess_threshold is not None:
+        tcfg = dataclasses.replace(tcfg, ess_threshold=ess_threshold)
     cfg = dataclasses.replace(cfg, tracker=tcfg)
     agents = build_agents(cfg, algo=algo, beta=beta, game=game)
     kw = {}
@@ -85,6 +88,8 @@ def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps, mov
     label = "oracle" if algo == "oracle" else rejuvenation
     if label == "move":
         label += f" {tcfg.move_every}:{tcfg.move_window}"
+    if algo != "oracle" and tcfg.ess_threshold < 1:
+        label += f" ess<{tcfg.ess_threshold:g}"
     row = {
         "beta": beta, "tracker": label, "particles": particles if algo != "oracle" else "",
         "seeds": len(seeds), "steps": steps,
@@ -115,6 +120,8 @@ def main(argv=None) -> int:
     p.add_argument("--move", default=None,
                    help="EVERY:WINDOW[,…]: move schedules to run (default: the model file's; "
                         "WINDOW 0 = the whole history)")
+    p.add_argument("--ess-threshold", type=float, default=None,
+                   help="resample only when ESS < threshold · N_b (default: the model file's)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default="runs/alignment")
     p.add_argument("--smoke", action="store_true", help="2 seeds, 20 steps, β = 1")
@@ -152,7 +159,8 @@ def main(argv=None) -> int:
             for n in args.particles:
                 row, curves, bt_final = run_one(cfg, game, beta=beta, algo="pfhdp",
                                                 rejuvenation=rej, particles=n, seeds=seeds,
-                                                steps=args.steps, move=m)
+                                                steps=args.steps, move=m,
+                                                ess_threshold=args.ess_threshold)
                 if oracle_bt is not None:
                     row["bt_minus_oracle"], row["bt_minus_oracle_se"] = _mean_se(
                         bt_final - oracle_bt)
