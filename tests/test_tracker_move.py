@@ -84,7 +84,7 @@ def _run(tracker, seeds, history, **reset_kw):
 
 
 # ============================================== tracker with moves vs enumeration
-@pytest.mark.parametrize("beta_r", [1.0, 0.4, 3.0])
+@pytest.mark.parametrize("beta_r", [1.0, pytest.param(0.4, marks=pytest.mark.slow), 3.0])
 def test_tracker_with_move_converges_to_exact_enumeration(beta_r):
     """Atom prior, no jitter, moves after every second step (independence proposals from
     the prior): the estimate must converge to the exact mixture posterior (naive
