@@ -46,7 +46,7 @@ from pyro.infer import SMCFilter
 from pyro.infer.smcfilter import SMCState
 from pyro.poutine.util import prune_subsample_sites
 
-from ._numerics import flush_denormal
+from ._numerics import episode_uniforms, flush_denormal
 from .errors import TrackerFailed
 from .planning import BeliefQ
 from .robot import BayesianRobot
@@ -97,10 +97,6 @@ def systematic_resample(probs: torch.Tensor, uniform: torch.Tensor) -> torch.Ten
     idx = torch.searchsorted(cdf.contiguous(), pos.contiguous(), right=True)
     return idx.clamp_(max=n - 1)
 
-
-def _uniforms(generators: Sequence[torch.Generator], dtype) -> torch.Tensor:
-    """One U[0, 1) draw per episode, ``[batch]``."""
-    return torch.stack([torch.rand((), generator=g, dtype=dtype) for g in generators])
 
 
 class _SeededDirichlet(dist.Dirichlet):
@@ -668,7 +664,7 @@ class BatchedSMCFilter(SMCFilter):
         need = ess < self.ess_threshold * self.num_particles * (1 - 1e-6)
         # draw for every episode, resampled or not, so an episode's random stream does not
         # depend on the other episodes of the batch
-        u = _uniforms(self.generators, probs.dtype)
+        u = episode_uniforms(self.generators, probs.dtype)
         if not bool(need.any()):
             return
         idx = self._ancestors(lw, probs, u)  # [particle, batch]
