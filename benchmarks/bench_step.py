@@ -41,6 +41,9 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     cfg = load_model(args.model)
     cfg.tracker.num_particles = args.particles
+    # the per-particle reference implements the jitter tracker: compare like with like
+    # (the resample-move's cost: benchmarks/bench_alignment.py --cost)
+    cfg.tracker.rejuvenation = "jitter"
     ag = build_agents(cfg, algo="pfhdp")
     game = ag.game
     theta = torch.tensor([0])
