@@ -175,6 +175,8 @@ def _guard(args, cfg, game, traces) -> float:
         n, label_n = cfg.tracker.num_particles, "num_particles (model file)"
     if args.method == "grid":
         passes = 2 * (args.grid_size or (41 if args.share_beta else 201))
+    elif args.method == "nuts":  # each step takes several leapfrog gradients; count one
+        passes = args.num_chains * (args.num_warmup + args.num_samples)
     else:
         passes = args.steps or {"map": 100, "svi": 400}.get(args.method, 500)
     est = estimate_fit(game, depth_h=cfg.human.depth, depth_r=depth_r, num_particles=int(n),
