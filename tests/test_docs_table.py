@@ -16,13 +16,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _rows():
     text = (ROOT / "docs" / "model.md").read_text()
-    section = text.split("## 8. Equations in the code", 1)[1]
+    head = "## 8. Equations in the code"
+    if head not in text:  # reported by test_the_table_is_there
+        return []
+    section = text.split(head, 1)[1]
     rows = re.findall(r"^\| [^|]+ \| .+? \| `([\w.]+)` \| `(tests/[\w/]+\.py)::(\w+)` \|$",
                       section, flags=re.M)
     return rows
 
 
 def test_the_table_is_there():
+    assert "## 8. Equations in the code" in (ROOT / "docs" / "model.md").read_text()
     rows = _rows()
     assert len(rows) >= 15
     eqs = " ".join((ROOT / "docs" / "model.md").read_text().split("## 8.")[1].splitlines())
