@@ -169,11 +169,12 @@ def test_reproduce_recomputes_damaged_unit_files(tmp_path, capsys):
     units[1].write_bytes(good[units[1]][:-40])  # truncated
     units[2].write_text(good[units[2]].decode().replace(",0,", ",1,", 1))  # edited
     capsys.readouterr()
-    # progress on, but stderr is not a terminal: the log gets the notes and no bars
-    again = reproduce(["4b"], out=out, seeds=2, smoke=True, progress=True)
-    err = capsys.readouterr().err
+    # on the command line, progress on, but stderr is not a terminal: notes and no bars
+    assert main(["reproduce", "--figure", "4b", "--smoke", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    err = captured.err
     assert "Fig. 4b" not in err and "%|" not in err
-    assert len(again["4b"].computed) == 3 and len(again["4b"].reused) == 1
+    assert "Fig. 4b: 3 units run, 1 reused" in captured.out
     assert err.count("cannot be reused") == 3 and "recomputing" in err
     for p, data in good.items():  # recomputed byte for byte
         assert p.read_bytes() == data
@@ -416,7 +417,8 @@ def test_model_beta_bound_in_files(tmp_path):
     ("tracker", {"jitter_floor": 0.0}, "tracker.jitter_floor: must be > 0, got 0.0"),
     ("robot", {"beta_r": 1e300}, "robot.beta_r: must be ≤ 1e+06"),
 ])
-def test_trace_settings_errors_name_file_and_line(tmp_path, traces_file, key, value, match):
+def test_trace_settings_errors_name_file_and_line(tmp_path, capsys, traces_file, key, value,
+                                                  match):
     lines = traces_file.read_text().splitlines()
     rec = json.loads(lines[0])
     assert rec["record"] == "trace"
@@ -427,6 +429,9 @@ def test_trace_settings_errors_name_file_and_line(tmp_path, traces_file, key, va
     game = load_model("chefworld-4x3").build_game()
     with pytest.raises(ValueError, match=re.escape(f"{p}:1: {match}")):
         read_traces(p, game)
+    assert main(["fit-beta", str(p), "--model", "chefworld-4x3", "--out",
+                 str(tmp_path / "f"), "--no-progress"]) == 2
+    assert f"{p}:1: {match}" in _err(capsys) and not (tmp_path / "f").exists()
 
 
 @pytest.mark.parametrize("fmt", ["jsonl", "csv"])
@@ -441,6 +446,10 @@ def test_utf8_bom_is_accepted(tmp_path, traces_file, fmt):
     again = read_traces(bom, game)
     assert again.ids == ts.ids
     assert all(torch.equal(a.actions_h, b.actions_h) for a, b in zip(again, ts))
+    if fmt == "csv":  # and on the command line
+        assert main(["fit-beta", str(bom), "--model", "chefworld-4x3", "--method", "grid",
+                     "--grid-size", "21", "--no-progress", "--out", str(tmp_path / "f")]) == 0
+        assert (tmp_path / "f" / "fit.json").is_file()
 
 
 def test_a_directory_as_model_path(tmp_path, capsys):
