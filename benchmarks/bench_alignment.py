@@ -64,11 +64,11 @@ def _mean_se(x: torch.Tensor) -> tuple[float, float]:
 
 
 def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps, move=None,
-            ess_threshold=None):
+            ess_threshold=None, guess="random"):
     """One batch of episodes; returns (summary row, curves, per-seed final b_R(θ̂)).
     ``move = (every, window)`` overrides the model file's move schedule."""
     tcfg = dataclasses.replace(cfg.tracker, rejuvenation=rejuvenation,
-                               num_particles=particles, human_guess="random")
+                               num_particles=particles, human_guess=guess)
     if move is not None:
         tcfg = dataclasses.replace(tcfg, move_every=move[0], move_window=move[1])
     if ess_threshold is not None:
@@ -76,7 +76,7 @@ def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps, mov
     cfg = dataclasses.replace(cfg, tracker=tcfg)
     agents = build_agents(cfg, algo=algo, beta=beta, game=game)
     kw = {}
-    if agents.tracker is None:  # the oracle: same b_R⁽⁰⁾ (uniform) as the tracked runs
+    if agents.tracker is None and guess == "random":  # the oracle: b_R⁽⁰⁾ uniform too
         kw["initial_belief"] = torch.full((game.num_thetas,), 1.0 / game.num_thetas,
                                           dtype=game.dtype)
     t0 = time.perf_counter()
@@ -122,6 +122,9 @@ def main(argv=None) -> int:
                         "WINDOW 0 = the whole history)")
     p.add_argument("--ess-threshold", type=float, default=None,
                    help="resample only when ESS < threshold · N_b (default: the model file's)")
+    p.add_argument("--human-guess", default="random", choices=("random", "default"),
+                   help="'default': the model file's setting (flat particle prior, b_R⁽⁰⁾ "
+                        "the game's prior; the Fig. 2a setting) instead of Fig. 4's")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default="runs/alignment")
     p.add_argument("--smoke", action="store_true", help="2 seeds, 20 steps, β = 1")
@@ -147,7 +150,7 @@ def main(argv=None) -> int:
         if args.oracle:
             row, curves, oracle_bt = run_one(cfg, game, beta=beta, algo="oracle",
                                              rejuvenation="none", particles=0, seeds=seeds,
-                                             steps=args.steps)
+                                             steps=args.steps, guess=args.human_guess)
             rows.append(row)
             all_curves.append((row, curves))
             print(json.dumps(row), flush=True)
@@ -160,7 +163,8 @@ def main(argv=None) -> int:
                 row, curves, bt_final = run_one(cfg, game, beta=beta, algo="pfhdp",
                                                 rejuvenation=rej, particles=n, seeds=seeds,
                                                 steps=args.steps, move=m,
-                                                ess_threshold=args.ess_threshold)
+                                                ess_threshold=args.ess_threshold,
+                                                guess=args.human_guess)
                 if oracle_bt is not None:
                     row["bt_minus_oracle"], row["bt_minus_oracle_se"] = _mean_se(
                         bt_final - oracle_bt)
