@@ -26,11 +26,11 @@ from typing import NamedTuple
 import torch
 
 from . import metrics
-from ._numerics import flush_denormal
+from ._numerics import episode_uniforms, flush_denormal
 from .human import BoltzmannHuman, sample_categorical
 from .planning import first_argmax
 from .robot import BayesianRobot
-from .tracker import BeliefTracker, _uniforms
+from .tracker import BeliefTracker
 
 __all__ = [
     "InteractionResult",
@@ -156,12 +156,12 @@ def interaction_step(
         b_h = tracker.observe(state, a_r)  # 2. Eqs. 10–15
         ess = tracker.ess
     log_pi_h = human.log_policy(state, b_h, a_r, theta)  # 3. Eq. 1
-    a_h = sample_categorical(log_pi_h, _uniforms(generators, log_pi_h.dtype))
+    a_h = sample_categorical(log_pi_h, episode_uniforms(generators, log_pi_h.dtype))
     r = game.reward[state, a_h, a_r, theta]  # 4. (zero at terminal states)
-    if robot.planner._has_terminal:
+    if robot.planner.has_terminal:
         r = r.masked_fill(game.terminal[state], 0.0)
     # a deterministic game needs no draw for its transition
-    u = None if game.is_deterministic else _uniforms(generators, game.dtype)
+    u = None if game.is_deterministic else episode_uniforms(generators, game.dtype)
     nxt = game.step(state, a_h, a_r, u)
     b_next = robot.update(belief_r, state, a_r, a_h, plan=plan_r)  # 5. Eq. 6
     if tracker is not None and not human_knows_belief:
@@ -207,7 +207,8 @@ def run_interaction(
             generator when ``None``.
         initial_belief: b_R⁽⁰⁾ ``[batch, theta]`` or ``[theta]``; the game's prior by default.
         human_initial_guess: b_H⁽⁰⁾ ``[batch, theta]``, centre of the tracker's prior when
-            its ``prior_concentration`` is set.
+            its ``prior_concentration`` is set; with a tracker whose ``human_guess`` is
+            ``"random"`` it is drawn per seed (and b_R⁽⁰⁾ is uniform unless given).
         human_knows_belief: the oracle: the human plans at b_R itself.
         progress: optional callable ``progress(n)`` called after each step (e.g. a tqdm
             ``update``).
@@ -227,6 +228,8 @@ def run_interaction(
     if ((theta < 0) | (theta >= TH)).any():
         raise ValueError(f"theta must lie in [0, {TH}), got {theta.tolist()}")
     state = torch.stack([torch.multinomial(game.initial, 1, generator=g)[0] for g in gens])
+    if initial_belief is None and getattr(tracker, "human_guess", None) == "random":
+        initial_belief = torch.full((TH,), 1.0 / TH, dtype=dtype)  # Fig. 4: R uniform
     b_r = game.prior if initial_belief is None else torch.as_tensor(initial_belief, dtype=dtype)
     if b_r.shape[-1] != TH:
         raise ValueError(
@@ -240,6 +243,13 @@ def run_interaction(
             f"initial_belief must lie on the simplex over theta, but row {e} is "
             f"{[round(x, 6) for x in b_r[e].tolist()]}"
         )
+    if (tracker is not None and getattr(tracker, "human_guess", None) == "random"
+            and human_initial_guess is None):
+        # the Fig. 4 setting: b_H⁽⁰⁾ random on the simplex, per seed from a generator of
+        # its own (the episode's stream is untouched), as in `pfhdp reproduce`
+        from .experiments.figures import random_initial_guess
+
+        human_initial_guess = torch.stack([random_initial_guess(s, TH, dtype) for s in seeds])
     if tracker is not None:
         tracker.reset(gens, initial_guess=human_initial_guess)
 

@@ -57,7 +57,9 @@ def _cached_model(traces: TraceSet, cfg: ModelConfig, *, share_beta: bool, theta
     the same TraceSet object is alive (its tracker run is the expensive part)."""
     from .fit import build_beta_model
 
-    key = (id(traces), cfg.to_toml(), share_beta, theta_known, repr(tracker), num_particles)
+    text = (cfg.to_toml() if isinstance(cfg, ModelConfig)
+            else tuple((k, c.to_toml()) for k, c in cfg.items()))  # one file per game
+    key = (id(traces), text, share_beta, theta_known, repr(tracker), num_particles)
     hit = _cache.get(key)
     if hit is not None and hit[0]() is traces:
         _cache.move_to_end(key)
@@ -96,7 +98,9 @@ def trace_log_likelihood(traces: TraceSet, cfg: ModelConfig, beta, *, share_beta
     Args:
         traces: validated traces (:func:`~.traces.read_traces`), ``trace`` of them with
             ``time`` steps (padded internally; masked steps do not count).
-        cfg: the model file (game, the human's depth and robot model, tracker defaults).
+        cfg: the model file (game, the human's depth and robot model, tracker defaults);
+            for traces of several games ``{game key: ModelConfig}`` (then the likelihood
+            must need no tracker: docs/datasets.md).
         beta: β > 0: a float or a 0-d tensor (it may require grad).
         share_beta: β_R = β (β then flows through the tracker); else β_R is the traces'
             recorded robot setting and the tracker runs once.
@@ -122,7 +126,7 @@ def trace_log_likelihood(traces: TraceSet, cfg: ModelConfig, beta, *, share_beta
         >>> ll.backward()                                             # d log p / d log β
         >>> log_beta.grad
     """
-    dtype = traces.game.dtype
+    dtype = next(iter(traces.games.values())).dtype
     if isinstance(beta, torch.Tensor):
         if beta.dim() != 0:
             raise ValueError(f"beta must be a float or a 0-d tensor, got shape "
