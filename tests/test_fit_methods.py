@@ -51,6 +51,7 @@ def _quantile(u, w, q):
     return float(u[int(torch.searchsorted(w.cumsum(0), torch.tensor(q, dtype=F64)))])
 
 
+@pytest.mark.slow
 def test_nuts_matches_the_exact_posterior_and_reports_chains(tiny):
     cfg, ts = tiny
     st = TrackerSettings(kappa=None, atoms=_atoms())
@@ -72,6 +73,7 @@ def test_nuts_matches_the_exact_posterior_and_reports_chains(tiny):
         assert abs(math.log(got) - _quantile(u, w, q)) < 0.35 * sd, (q, got, sd)
 
 
+@pytest.mark.slow
 def test_share_beta_map_optimises_through_the_tracker(tiny):
     # β_R = β on the exact tracker: the MAP is the mode of the brute-force posterior of
     # the shared-β model, not of the model with β_R fixed at the recorded value
@@ -133,6 +135,7 @@ def test_a_beta_2_human_is_not_flagged(rational_chef):
     assert not fit.all_optimal and fit.diagnostics["optimal_fraction"] < 0.9
 
 
+@pytest.mark.slow
 def test_cli_nuts_writes_rhat_and_ess(tiny, tmp_path):
     cfg, ts = tiny
     model_file = tmp_path / "tiny.toml"
