@@ -8,6 +8,7 @@ reference every method is compared with.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import warnings
@@ -94,16 +95,19 @@ def test_share_beta_map_optimises_through_the_tracker(tiny):
 @pytest.fixture(scope="module")
 def rational_chef():
     # a β = 10⁶ human at depth 1: every action optimal (ChefWorld 4 × 3)
+    # (the robot's model of her keeps β_R = 1: trace files cap a recorded β_R below 10⁶)
     cfg = load_model("chefworld-4x3")
     game = cfg.build_game()
-    ag = build_agents(cfg, beta=1e6, game=game)
+    sim = copy.deepcopy(cfg)
+    sim.robot.beta_r = 1.0
+    ag = build_agents(sim, beta=1e6, game=game)
     res = simulate(ag, steps=60, seeds=[0, 1, 2])
     trs = traces_from_result(res, game=game, model=cfg.name, robot=ag.robot,
                              tracker=ag.tracker)
     return cfg, TraceSet(trs, game)
 
 
-def test_all_optimal_beta_1e6_depth_1_is_flagged(rational_chef, tmp_path, capsys):
+def test_all_optimal_beta_1e6_depth_1_is_flagged(rational_chef, tmp_path):
     cfg, ts = rational_chef
     assert cfg.human.depth == 1
     with pytest.warns(RationalityUnidentifiedWarning, match="maximum-likelihood β is infinite"):
@@ -111,13 +115,12 @@ def test_all_optimal_beta_1e6_depth_1_is_flagged(rational_chef, tmp_path, capsys
     assert fit.all_optimal and fit.diagnostics["optimal_fraction"] == 1.0
     # the CLI: the warning on stderr, and all_optimal / the note in fit.json
     path = write_traces(tmp_path / "t.jsonl", ts)
-    with warnings.catch_warnings():
-        warnings.simplefilter("default")
+    # (the CLI re-emits the warning after its progress bar: Python prints it on stderr;
+    # under pytest the warnings plugin records it instead)
+    with pytest.warns(RationalityUnidentifiedWarning, match="infinite"):
         rc = main(["fit-beta", str(path), "--model", "chefworld-4x3", "--method", "grid",
                    "--grid-size", "41", "--out", str(tmp_path / "fit"), "--no-progress"])
     assert rc == 0
-    err = capsys.readouterr().err
-    assert "RationalityUnidentifiedWarning" in err and "infinite" in err, err
     out = json.loads((tmp_path / "fit" / "fit.json").read_text())
     assert out["all_optimal"] is True and any("infinite" in n for n in out["notes"])
 
