@@ -256,7 +256,22 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                      seed: int = 0, qstar: torch.Tensor | None = None) -> BetaModel:
     """The :class:`~.model.BetaModel` of a model file and traces: the human's depth from
     ``cfg``; the robot's settings and the human's tracker settings from the traces'
-    metadata where recorded, else from ``cfg``."""
+    metadata where recorded, else from ``cfg``.
+
+    When nothing in the likelihood depends on the human's tracker (depth 0, |Θ| = 1 or a
+    one-action robot) the model is an :class:`~.exact.ExactBetaModel`: no tracker, moves
+    packed over every game of the traces (``cfg`` may then map each game to its model
+    file)."""
+    from .exact import build_exact_model
+
+    exact = build_exact_model(traces, cfg, theta_known=theta_known, per_person=per_person,
+                              share_beta=share_beta, prior_loc=prior_loc,
+                              prior_scale=prior_scale)
+    if exact is not None:
+        return exact
+    if not isinstance(cfg, ModelConfig):
+        raise FitError("traces of several games can be fitted together only when the "
+                       "likelihood needs no tracker (depth 0, |Θ| = 1 or a one-action robot)")
     game = traces.game
     depth_h = cfg.human.depth
     depth_r = _uniform(traces, "robot", "depth", cfg.robot_depth)
@@ -324,7 +339,9 @@ def _log_joint(model: BetaModel, v: torch.Tensor, *, seed: int | None = None) ->
 def _optimise(model: BetaModel, guide, *, num_steps: int, lr: float, progress) -> list[float]:
     # θ̂ is summed out exactly by TraceEnum_ELBO; observed (theta_known) nothing is left to
     # enumerate and the plain ELBO is the same objective
-    elbo = Trace_ELBO() if model.theta_known else TraceEnum_ELBO(max_plate_nesting=2)
+    # (the exact model sums θ̂ out inside its factor: nothing to enumerate either)
+    plain = model.theta_known or getattr(model, "lik", None) is not None
+    elbo = Trace_ELBO() if plain else TraceEnum_ELBO(max_plate_nesting=2)
     optim = ClippedAdam({"lr": lr, "lrd": 0.02 ** (1 / max(num_steps, 1)), "clip_norm": 10.0})
     svi = SVI(model, guide, optim, elbo)
     losses = []
@@ -473,6 +490,8 @@ def _all_optimal(model: BetaModel, beta_trace) -> tuple[bool, float]:
         ``(flag, fraction of the recorded steps whose action is optimal)`` (for the θ
         that makes the most of them optimal, per trace).
     """
+    if hasattr(model, "all_optimal"):  # the exact model checks its packed moves
+        return model.all_optimal(beta_trace)
     with torch.no_grad():
         beta = beta_trace
         b_h = model.beliefs(beta, seed=model.settings.seed)
@@ -528,6 +547,10 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         model: reuse an already built :class:`~.model.BetaModel` (its tracker run).
         num_warmup, num_samples, num_chains: NUTS warm-up steps, draws kept per chain and
             chains (run one after the other).
+
+    ``traces`` may span several games (each trace's ``model``); ``cfg`` is then
+    ``{game key: ModelConfig}`` and the likelihood must need no tracker (depth 0,
+    |Θ| = 1 or a one-action robot): one likelihood, one posterior across the games.
     Returns:
         :class:`FitResult`.
     """
@@ -547,8 +570,12 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         result = _fit(model, method, num_steps=num_steps, lr=lr, grid_size=grid_size,
                       grid_width=grid_width, num_draws=num_draws, seed=seed, progress=progress,
                       nuts=nuts)
-    result.config = cfg
+    result.config = cfg if isinstance(cfg, ModelConfig) else None
     result.trace_ids = traces.ids
+    if getattr(model, "lik", None) is not None:  # the exact, tracker-free likelihood
+        result.notes.append(f"exact likelihood without a tracker: {model.reason}")
+        result.diagnostics["likelihood"] = "exact"
+        result.settings["models"] = list(traces.games)
     result._data = (model.states, model.actions_r, model.actions_h, model.mask)
     br = model.beta_r
     result.settings.update({
@@ -634,8 +661,12 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
     """MAP (AutoDelta, then the Laplace approximation on the unconstrained latents) or
     SVI (AutoNormal) on the enumerated Pyro model."""
     steps = num_steps or (100 if method == "map" else 400)
-    v0, sd0, elbo = _run_autoguide(model, method, steps=steps, lr=lr, seed=seed,
-                                   progress=progress)
+    v0 = _exact_newton_start(model) if method == "map" else None
+    if v0 is not None:  # the exact one-β objective: Newton's mode, no Adam needed
+        sd0, elbo = None, []
+    else:
+        v0, sd0, elbo = _run_autoguide(model, method, steps=steps, lr=lr, seed=seed,
+                                       progress=progress)
     diag: dict = {"elbo_final": elbo[-1] if elbo else None}
     notes: list[str] = []
     if method == "map":
@@ -659,6 +690,17 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
     return _Posterior(point=point, mean=mean, lo=lo, hi=hi, draws_u=draws_u,
                       theta_post=theta_post, point_trace=point_trace, v_point=v_hat,
                       diag=diag, notes=notes, elbo=elbo)
+
+
+def _exact_newton_start(model: BetaModel):
+    """The AutoDelta mode of one β on the exact, tracker-free likelihood (deterministic and
+    smooth in log β) by Newton's method from the prior median, or ``None`` (then Adam
+    runs as for every other model) when that does not converge to a maximum."""
+    if model.per_person or getattr(model, "lik", None) is None:
+        return None
+    v0 = torch.tensor([model.prior_loc], dtype=model.game.dtype)
+    v, _, ok = _newton(model, v0, delta=True, steps=40)
+    return v if ok and bool(torch.isfinite(v).all()) else None
 
 
 def _run_autoguide(model: BetaModel, method: str, *, steps: int, lr: float, seed: int,
