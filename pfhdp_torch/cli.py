@@ -86,7 +86,7 @@ def _simulate(args) -> int:
     from .config import load_model
     from .outputs import check_output_dir, check_output_file, refuse_clobber
     from .plotting import plot_curves
-    from .resources import check_limits, estimate_interaction
+    from .resources import check_limits, estimate_interaction, tracker_factor
     from .simulate import (
         build_agents,
         metrics_rows,
@@ -124,6 +124,7 @@ def _simulate(args) -> int:
         game, depth_h=depth_h, depth_r=depth_r,
         num_particles=cfg.tracker.num_particles if tracked else 0,
         episodes=len(seeds), steps=steps,
+        tracker_factor=tracker_factor(cfg.tracker, steps) if tracked else 1.0,
         label={"depth": f"depth ([human]/[robot] depth of {where})",
                "num_particles": "num_particles ([tracker])", "seeds": "--seeds",
                "steps": "--steps"})

@@ -31,6 +31,7 @@ __all__ = [
     "estimate_fit",
     "estimate_interaction",
     "memory_limit",
+    "tracker_factor",
     "time_limit",
 ]
 
@@ -94,6 +95,7 @@ def _itemsize(game) -> int:
 
 def estimate_interaction(game, *, depth_h: int, depth_r: int, num_particles: int,
                          episodes: int, steps: int, rows: bool = True,
+                         tracker_factor: float = 1.0,
                          label: dict[str, str] | None = None) -> Estimate:
     """Memory and time of ``run_interaction`` (and, with ``rows``, its metric rows).
 
@@ -102,6 +104,8 @@ def estimate_interaction(game, *, depth_h: int, depth_r: int, num_particles: int
         num_particles: N_b of the human's tracker (0: no tracker).
         episodes: E, the batch of seeds; steps: T.
         rows: count the per-step metric rows of ``pfhdp simulate``.
+        tracker_factor: the tracker's work per step in units of one weighting (> 1 with
+            resample-move rejuvenation, :func:`tracker_factor`).
         label: how to name the settings in messages, keys ``depth``, ``num_particles``,
             ``seeds``, ``steps`` (defaults: the bare names).
     """
@@ -124,9 +128,21 @@ def estimate_interaction(game, *, depth_h: int, depth_r: int, num_particles: int
                        E * steps * _BYTES_PER_ROW)
     est.add_time(f"{name['depth']} = {d}, {name['num_particles']} = {N}, "
                  f"{name['seeds']} = {E}, {name['steps']} = {steps}",
-                 steps * ((robot + human) / _RATE + _STEP_OVERHEAD_S) + policy / _RATE)
+                 steps * ((tracker_factor * robot + human) / _RATE + _STEP_OVERHEAD_S)
+                 + policy / _RATE)
     est.numbers_per_step = robot + human
     return est
+
+
+def tracker_factor(tracker_cfg, steps: int) -> float:
+    """Work of the tracker per step in units of one weighting: 1, plus for resample-move
+    rejuvenation ``move_steps`` replays of ``move_window`` steps (the whole history when
+    0, on average T / 2) every ``move_every`` steps."""
+    if getattr(tracker_cfg, "rejuvenation", None) != "move":
+        return 1.0
+    every = max(1, int(getattr(tracker_cfg, "move_every", 1) or 1))
+    window = int(getattr(tracker_cfg, "move_window", 0) or 0) or max(1, steps // 2)
+    return 1.0 + int(getattr(tracker_cfg, "move_steps", 1) or 1) * window / every
 
 
 def estimate_fit(game, *, depth_h: int, depth_r: int, num_particles: int, traces: int,

@@ -526,3 +526,15 @@ def test_resource_estimates_scale_with_their_settings():
     grid = estimate_fit(game, depth_h=1, depth_r=1, num_particles=100, traces=10, steps=200,
                         passes=100, keep_graph=False)
     assert fit.memory == pytest.approx(200 * grid.memory)  # the graph keeps every step
+
+
+def test_resample_move_counts_in_the_time_estimate():
+    from pfhdp_torch.resources import tracker_factor
+
+    cfg = load_model("chefworld-4x3").tracker
+    cfg.rejuvenation, cfg.move_every, cfg.move_window, cfg.move_steps = "move", 10, 10, 1
+    assert tracker_factor(cfg, 200) == 2.0
+    cfg.move_window = 0  # the whole history: on average T / 2 steps
+    assert tracker_factor(cfg, 200) == 11.0
+    cfg.rejuvenation = "jitter"
+    assert tracker_factor(cfg, 200) == 1.0

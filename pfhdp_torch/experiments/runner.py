@@ -369,7 +369,7 @@ def estimate_reproduce(names: Iterable[str] | str | None = "all", *,
                        seeds: int | Sequence[int] = 10, smoke: bool = False):
     """Memory (the largest unit) and time (all units) of :func:`reproduce`, as a
     :class:`~pfhdp_torch.resources.Estimate`; settings are named as ``--seeds``."""
-    from ..resources import Estimate, estimate_interaction
+    from ..resources import Estimate, estimate_interaction, tracker_factor
 
     n = seeds if isinstance(seeds, int) else len(list(seeds))
     specs = figures(smoke=smoke)
@@ -388,6 +388,8 @@ def estimate_reproduce(names: Iterable[str] | str | None = "all", *,
                 depth_r=0 if d0 else cfg.robot_depth,
                 num_particles=cfg.tracker.num_particles if u.algo in ("pfhdp", "pfhdp-d0") else 0,
                 episodes=n, steps=u.steps,
+                tracker_factor=tracker_factor(cfg.tracker, u.steps)
+                if u.algo in ("pfhdp", "pfhdp-d0") else 1.0,
                 label={"seeds": "--seeds", "depth": f"depth of {u.model}",
                        "num_particles": f"num_particles of {u.model}",
                        "steps": f"steps of Fig. {name}"}))
