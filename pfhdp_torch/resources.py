@@ -68,16 +68,18 @@ class Estimate:
         self.time_drivers.append((what, seconds))
 
     def merge(self, other: Estimate, *, sequential: bool = True) -> None:
-        """Add the time of ``other``; memory is the larger peak when ``sequential``."""
+        """Add the time of ``other``; memory (and the numbers per step) is the larger
+        peak when ``sequential`` (one run after the other), else the sum (run together)."""
         if sequential:
             if other.memory > self.memory:
                 self.memory, self.memory_drivers = other.memory, list(other.memory_drivers)
+            self.numbers_per_step = max(self.numbers_per_step, other.numbers_per_step)
         else:
             self.memory += other.memory
             self.memory_drivers += other.memory_drivers
+            self.numbers_per_step += other.numbers_per_step
         self.seconds += other.seconds
         self.time_drivers += other.time_drivers
-        self.numbers_per_step = max(self.numbers_per_step, other.numbers_per_step)
 
 
 def _per_belief(game, depth: int) -> float:

@@ -538,3 +538,23 @@ def test_resample_move_counts_in_the_time_estimate():
     assert tracker_factor(cfg, 200) == 11.0
     cfg.rejuvenation = "jitter"
     assert tracker_factor(cfg, 200) == 1.0
+
+
+def test_fit_guard_over_traces_of_several_games(tmp_path, capsys, traces_file, monkeypatch):
+    import argparse
+
+    from pfhdp_torch.inference.cli import _guard
+    from pfhdp_torch.inference.traces import TraceSet
+
+    cfgs = {"a": load_model("chefworld-4x3"), "b": load_model("chefworld-6x4")}
+    one = read_traces(traces_file, cfgs["a"].build_game())
+    games = {"a": cfgs["a"].build_game(), "b": cfgs["a"].build_game()}
+    both = TraceSet(list(one) + list(one), games=games,
+                    game_keys=["a"] * len(one) + ["b"] * len(one))
+    args = argparse.Namespace(method="map", steps=None, grid_size=None, share_beta=False,
+                              num_particles=None, force=False)
+    per_step = _guard(args, cfgs, both)
+    assert per_step == pytest.approx(2 * _guard(args, cfgs["a"], one))  # two games' traces
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", "1e-6")
+    with pytest.raises(ValueError, match="pfhdp fit-beta \\(map\\) needs about"):
+        _guard(args, cfgs, both)

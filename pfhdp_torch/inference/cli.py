@@ -155,36 +155,49 @@ def _check_save_model(name: str | None):
     return check_output_file(path, "--save-model")
 
 
-def _guard(args, cfg, game, traces) -> float:
-    """Refuse fits above the memory/time limits (unless --force); numbers per step."""
-    from ..resources import check_limits, estimate_fit
+def _guard(args, cfg, traces) -> float:
+    """Refuse fits above the memory/time limits (unless --force); numbers per step.
+
+    ``cfg`` is the model file, or ``{game key: model file}`` for traces of several games
+    (the estimate then adds the games' times and takes the largest game's memory)."""
+    from ..resources import Estimate, check_limits, estimate_fit
+
+    cfgs = cfg if isinstance(cfg, dict) else None
 
     def recorded(section, key):
         vals = [getattr(t, section).get(key) for t in traces]
         vals = [v for v in vals if v is not None]
         return max(vals) if vals else None
 
-    depth_r, n = recorded("robot", "depth"), recorded("tracker", "num_particles")
-    label_d = "robot.depth (trace metadata)" if depth_r is not None else "depth (model file)"
-    depth_r = cfg.robot_depth if depth_r is None else int(depth_r)
-    if args.num_particles is not None:
-        n, label_n = args.num_particles, "--num-particles"
-    elif n is not None:
-        label_n = "tracker.num_particles (trace metadata)"
-    else:
-        n, label_n = cfg.tracker.num_particles, "num_particles (model file)"
     if args.method == "grid":
         passes = 2 * (args.grid_size or (41 if args.share_beta else 201))
     elif args.method == "nuts":  # each step takes several leapfrog gradients; count one
         passes = args.num_chains * (args.num_warmup + args.num_samples)
     else:
         passes = args.steps or {"map": 100, "svi": 400}.get(args.method, 500)
-    est = estimate_fit(game, depth_h=cfg.human.depth, depth_r=depth_r, num_particles=int(n),
-                       traces=len(traces), steps=int(traces.lengths.max()), passes=passes,
-                       keep_graph=args.method != "grid",
-                       label={"depth": label_d, "num_particles": label_n})
-    check_limits(est, force=args.force, where=f"pfhdp fit-beta ({args.method})")
-    return est.numbers_per_step
+    rec_depth, rec_n = recorded("robot", "depth"), recorded("tracker", "num_particles")
+    keys = list(traces.game_keys)
+    total = Estimate()
+    for key, game in traces.games.items():
+        c = cfgs[key] if cfgs is not None else cfg
+        label_d = ("robot.depth (trace metadata)" if rec_depth is not None
+                   else "depth (model file)")
+        depth_r = c.robot_depth if rec_depth is None else int(rec_depth)
+        if args.num_particles is not None:
+            n, label_n = args.num_particles, "--num-particles"
+        elif rec_n is not None:
+            n, label_n = rec_n, "tracker.num_particles (trace metadata)"
+        else:
+            n, label_n = c.tracker.num_particles, "num_particles (model file)"
+        idx = [i for i, k in enumerate(keys) if k == key]
+        steps = max(traces[i].num_steps for i in idx)
+        est = estimate_fit(game, depth_h=c.human.depth, depth_r=depth_r, num_particles=int(n),
+                           traces=len(idx), steps=steps, passes=passes,
+                           keep_graph=args.method != "grid",
+                           label={"depth": label_d, "num_particles": label_n})
+        total.merge(est, sequential=False)  # the games are fitted together
+    check_limits(total, force=args.force, where=f"pfhdp fit-beta ({args.method})")
+    return total.numbers_per_step
 
 
 def run(args) -> int:
@@ -229,7 +242,7 @@ def run(args) -> int:
                               per_person=args.per_person, share_beta=args.share_beta,
                               prior_loc=args.prior_loc, prior_scale=args.prior_scale)
     if exact is None:  # the tracker's cost: check the resource limits first
-        per_step = _guard(args, cfg, traces.game, traces)
+        per_step = _guard(args, cfg, traces)
     else:  # packed moves, no tracker: memory linear in the number of moves
         per_step = float(exact.lik.num_thetas * exact.lik.num_moves)
     configure_threads(args.threads, numbers_per_step=per_step)
