@@ -267,18 +267,23 @@ def _interrupted(args, cwd, wait_for: bytes, timeout=180):
             return bool(chunk)
         return True
 
-    deadline = time.time() + timeout
-    while wait_for not in buf and time.time() < deadline and proc.poll() is None:
-        read(0.2)
-    assert wait_for in buf, buf[-2000:]
-    time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
-    proc.wait(timeout=120)
-    while read(0.2) and proc.poll() is None:
-        pass
-    while read(0.1):
-        pass
-    os.close(master)
+    try:
+        deadline = time.time() + timeout
+        while wait_for not in buf and time.time() < deadline and proc.poll() is None:
+            read(0.2)
+        assert wait_for in buf, buf[-2000:]
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=timeout)
+        while read(0.2) and proc.poll() is None:
+            pass
+        while read(0.1):
+            pass
+    finally:  # never leave the child or the terminal behind, whatever failed above
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(master)
     return proc.returncode, buf.decode(errors="replace")
 
 
