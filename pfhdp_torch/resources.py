@@ -181,17 +181,24 @@ def _physical_memory() -> float | None:
         return None
 
 
+def _env_positive(name: str, unit: str) -> float | None:
+    """The positive number in environment variable ``name`` (``None`` when unset)."""
+    env = os.environ.get(name)
+    if not env:
+        return None
+    try:
+        v = float(env)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise ResourceLimitError(f"{name} must be a positive number of {unit}, got {env!r}")
+    return v
+
+
 def memory_limit() -> float:
     """Bytes: ``PFHDP_MEMORY_LIMIT_GB`` or half of the physical memory (8 GB if unknown)."""
-    env = os.environ.get("PFHDP_MEMORY_LIMIT_GB")
-    if env:
-        try:
-            v = float(env)
-        except ValueError:
-            v = math.nan
-        if not (math.isfinite(v) and v > 0):
-            raise ResourceLimitError(
-                f"PFHDP_MEMORY_LIMIT_GB must be a positive number of GB, got {env!r}")
+    v = _env_positive("PFHDP_MEMORY_LIMIT_GB", "GB")
+    if v is not None:
         return v * 1e9
     phys = _physical_memory()
     return 0.5 * phys if phys else 8e9
@@ -199,17 +206,8 @@ def memory_limit() -> float:
 
 def time_limit() -> float:
     """Seconds: ``PFHDP_TIME_LIMIT_H`` hours, or 12 hours."""
-    env = os.environ.get("PFHDP_TIME_LIMIT_H")
-    if env:
-        try:
-            v = float(env)
-        except ValueError:
-            v = math.nan
-        if not (math.isfinite(v) and v > 0):
-            raise ResourceLimitError(
-                f"PFHDP_TIME_LIMIT_H must be a positive number of hours, got {env!r}")
-        return v * 3600.0
-    return 12 * 3600.0
+    v = _env_positive("PFHDP_TIME_LIMIT_H", "hours")
+    return 12 * 3600.0 if v is None else v * 3600.0
 
 
 def _fmt_bytes(b: float) -> str:

@@ -376,21 +376,8 @@ class ExactBetaModel(BetaModel):
 
     def __call__(self):
         import pyro
-        import pyro.distributions as dist
 
-        dtype = self.game.dtype
-        loc = torch.tensor(self.prior_loc, dtype=dtype)
-        scale = torch.tensor(self.prior_scale, dtype=dtype)
-        if self.per_person:
-            m = pyro.sample("log_beta_loc", dist.Normal(loc, scale))
-            s = pyro.sample("log_beta_scale",
-                            dist.HalfNormal(torch.tensor(self.hyper_scale, dtype=dtype)))
-            with pyro.plate("persons", len(self.person_names), dim=-1):
-                z = pyro.sample("log_beta_z", dist.Normal(torch.zeros((), dtype=dtype), 1.0))
-                beta_p = pyro.deterministic("beta", (m + s * z).exp())
-            beta_trace = beta_p[self.person_index]  # [trace]
-        else:
-            beta_trace = pyro.sample("beta", dist.LogNormal(loc, scale))  # inference on log β
+        beta_trace = self.sample_beta()  # the parent's sites and priors
         # Σ_i log p(D_i | β): θ̂ summed out exactly (or observed) inside the factor
         pyro.factor("traces", self.log_marginal(self.log_lik_table(beta_trace)).sum())
 

@@ -237,22 +237,26 @@ class BetaModel:
         return log_bp.exp()[..., self.person_index]
 
     # ------------------------------------------------------------ the model
-    def __call__(self):
-        n, T = self.num_traces, self.num_steps
+    def sample_beta(self) -> torch.Tensor:
+        """The β sites: β ~ LogNormal(loc, scale) (inference on log β), or per person
+        log β_p = m + s·z_p with m ~ Normal(loc, scale), s ~ HalfNormal, z_p ~ Normal(0, 1)
+        (non-centred). Returns β per trace, a 0-d tensor or ``[trace]``."""
         dtype = self.game.dtype
         loc = torch.tensor(self.prior_loc, dtype=dtype)
         scale = torch.tensor(self.prior_scale, dtype=dtype)
-        if self.per_person:
-            m = pyro.sample("log_beta_loc", dist.Normal(loc, scale))
-            s = pyro.sample("log_beta_scale",
-                            dist.HalfNormal(torch.tensor(self.hyper_scale, dtype=dtype)))
-            with pyro.plate("persons", len(self.person_names), dim=-1):
-                z = pyro.sample("log_beta_z", dist.Normal(torch.zeros((), dtype=dtype), 1.0))
-                beta_p = pyro.deterministic("beta", (m + s * z).exp())
-            beta_trace = beta_p[self.person_index]  # [trace]
-        else:
-            beta = pyro.sample("beta", dist.LogNormal(loc, scale))  # inference on log β
-            beta_trace = beta
+        if not self.per_person:
+            return pyro.sample("beta", dist.LogNormal(loc, scale))
+        m = pyro.sample("log_beta_loc", dist.Normal(loc, scale))
+        s = pyro.sample("log_beta_scale",
+                        dist.HalfNormal(torch.tensor(self.hyper_scale, dtype=dtype)))
+        with pyro.plate("persons", len(self.person_names), dim=-1):
+            z = pyro.sample("log_beta_z", dist.Normal(torch.zeros((), dtype=dtype), 1.0))
+            beta_p = pyro.deterministic("beta", (m + s * z).exp())
+        return beta_p[self.person_index]  # [trace]
+
+    def __call__(self):
+        n, T = self.num_traces, self.num_steps
+        beta_trace = self.sample_beta()
         lp = self.log_pi(beta_trace)  # [trace, time, Θ, AH]
         prior = self.game.prior
         with pyro.plate("traces", n, dim=-2):
