@@ -23,12 +23,14 @@ def _game(dtype):
         next_state=torch.randint(0, S, (S, AH, AR), generator=g), dtype=dtype)
 
 
+# an atom prior admits only the exact move (window=None): no "move-window" case for it
+_CASES = [(r, p) for r in REJUVENATION for p in ("flat", "guess", "atoms")
+          if not (p == "atoms" and r == "move-window")]
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("rejuvenation", list(REJUVENATION))
-@pytest.mark.parametrize("prior", ["flat", "guess", "atoms"])
+@pytest.mark.parametrize("rejuvenation, prior", _CASES)
 def test_fused_equals_pyro_smcfilter(dtype, rejuvenation, prior):
-    if prior == "atoms" and rejuvenation == "move-window":
-        pytest.skip("an atom prior needs an exact move (window=None)")
     game = _game(dtype)
     robot = BayesianRobot(BeliefSpacePlanner(game, depth=1), soft_rationality=5.0)
     seeds = [0, 1, 2]
