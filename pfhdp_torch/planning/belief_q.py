@@ -416,18 +416,7 @@ class BeliefSpacePlanner:
             w_e = w_n.unsqueeze(-6).expand(*a_star.shape, A2, TH)
             idx = a_star[..., None, None].expand(*a_star.shape, 1, TH)
             v = w_e.gather(-2, idx).squeeze(-2)
-        # Eq. 3/7: Q¹ = r + γ Σ_{s'} T(s'|s,a_H,a_R) V⁰(s', b', θ)
-        if K == 1:
-            future = v.squeeze(-2)
-        else:
-            future = (_take(game.next_prob, state).unsqueeze(-4)[..., None] * v).sum(-2)
-        q = torch.add(_take(game.reward, state).unsqueeze(-4), future, alpha=game.gamma)
-        if self._has_terminal:
-            q = q.masked_fill(_take(game.terminal, state)[..., None, None, None, None], 0.0)
-        b_ = beta if const else beta[..., None, None, None, None]
-        log_pi = torch.log_softmax(b_ * q, dim=-3)  # Eq. 1
-        w = (log_pi.exp() * q).sum(-3)  # [*G, N, AR, Θ]
-        return q, log_pi, w
+        return self._close_level_one(state, v, beta, const)
 
     def _level_one_soft(self, state, belief, beta):
         """Depth 1 with the soft robot model and the linear-in-b structure: for
@@ -482,9 +471,19 @@ class BeliefSpacePlanner:
         else:
             v = torch.einsum("...naj,...jat->...njt", p_r, w_j)
         v = v.view(*bshape, AH, AR, K, TH)  # [*G, N, AH, AR, K, Θ]
-        # Eq. 3/7: Q¹ = r + γ Σ_{s'} T(s'|s,a_H,a_R) V⁰(s', b', θ)
-        if K == 1:
-            future = v.squeeze(-2)
+        return self._close_level_one(state, v, beta, const)
+
+    def _close_level_one(self, state, v, beta, const: bool):
+        """Q¹, log π_H¹ and W¹ from the continuation values ``v`` = V⁰(s'_k, b', θ)
+        ``[*G, N, AH, AR, K, Θ]`` (either reading of the robot):
+
+            Q¹ = r + γ Σ_{s'} T(s'|s,a_H,a_R) V⁰(s', b', θ)        (Eqs. 3, 7; 0 at terminals)
+            π_H¹ ∝ exp(β Q¹)                                                   (Eq. 1)
+            W¹ = Σ_{a_H} π_H¹ Q¹                                  ([*G, N, AR, Θ])
+        """
+        game = self.game
+        if v.shape[-2] == 1:
+            future = v.squeeze(-2)  # deterministic game: p = 1
         else:
             future = (_take(game.next_prob, state).unsqueeze(-4)[..., None] * v).sum(-2)
         q = torch.add(_take(game.reward, state).unsqueeze(-4), future, alpha=game.gamma)
