@@ -25,14 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import torch
 
 from ..errors import FitError
+from ..outputs import atomic_write_with
 
 __all__ = ["add_parser", "compare_fits", "compare_idata", "loo_inference_data",
            "pointwise_log_likelihood", "run", "write_loo"]
@@ -106,15 +105,7 @@ def write_loo(path, *, result, model, label: str | None = None, max_draws: int =
     (temporary file + rename)."""
     path = Path(path)
     idata = loo_inference_data(result, model, label=label, max_draws=max_draws)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        idata.to_netcdf(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write_with(path, lambda tmp: idata.to_netcdf(str(tmp)))
 
 
 def _load(folder: Path):
@@ -207,9 +198,7 @@ def _plot(table, path: Path) -> None:
     ax.set_yticks(list(y), names)
     ax.set_xlabel("elpd_loo over traces (higher is better)")
     ax.legend(fontsize=8, loc="lower left")
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 
 # ---------------------------------------------------------------------------- CLI

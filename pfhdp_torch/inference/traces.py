@@ -20,7 +20,6 @@ import io
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +30,7 @@ import torch
 from .._numerics import MAX_RATIONALITY
 from ..errors import FitError, TraceFileError
 from ..game import CIRLGame
-from ..outputs import file_mode
+from ..outputs import atomic_write
 from ..tracker import BeliefTracker
 
 __all__ = [
@@ -978,16 +977,7 @@ def write_traces(path: str | Path, traces: Sequence[Trace] | TraceSet, *,
     if fmt not in ("jsonl", "csv"):
         raise ValueError(f"format must be 'jsonl' or 'csv', got {fmt!r}")
     text = _render_csv(traces) if fmt == "csv" else _render_jsonl(traces)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, file_mode())  # like the other outputs (mkstemp creates 0600)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, text.encode("utf-8"))
     return path
 
 
