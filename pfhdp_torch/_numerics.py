@@ -25,9 +25,9 @@ def tie_tolerance(m: torch.Tensor) -> torch.Tensor:
     return (TIE_ULPS * torch.finfo(m.dtype).eps) * m.abs().clamp_min(1.0)
 
 
-def episode_uniforms(generators, dtype) -> torch.Tensor:
-    """One U[0, 1) draw per episode from its own generator, ``[batch]``."""
-    return torch.stack([torch.rand((), generator=g, dtype=dtype) for g in generators])
+def episode_uniforms(generators, dtype, shape: tuple[int, ...] = ()) -> torch.Tensor:
+    """U[0, 1) draws of ``shape`` per episode, each from its own generator, ``[batch, *shape]``."""
+    return torch.stack([torch.rand(shape, generator=g, dtype=dtype) for g in generators])
 
 
 def _denormals_flushed() -> bool:

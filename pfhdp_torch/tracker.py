@@ -220,7 +220,7 @@ def _normals(generators, n: int, d: int, dtype) -> torch.Tensor:
 
 def _log_uniforms(generators, n: int, dtype) -> torch.Tensor:
     """``[particle, batch]`` log U(0, 1] draws, one generator per episode."""
-    u = torch.stack([torch.rand(n, generator=g, dtype=dtype) for g in generators], 1)
+    u = episode_uniforms(generators, dtype, (n,)).T
     return torch.log1p(-u)  # U[0, 1) → log of a U(0, 1] draw: finite
 
 
