@@ -83,10 +83,8 @@ class BoltzmannHuman(nn.Module):
         Returns:
             ``[*batch, action_h]`` log-probabilities.
         """
-        plan = self.planner.evaluate(state, belief, self._beta_arg())
-        lp = plan.log_pi_h  # [*batch, AH, AR, Θ]
-        idx_r = action_r[..., None, None, None].expand(*lp.shape[:-2], 1, lp.shape[-1])
-        lp = lp.gather(-2, idx_r).squeeze(-2)  # [*batch, AH, Θ]
+        # only the observed a_R's row of Eq. 1 (the planner skips the other a_R where it can)
+        lp = self.planner.log_pi_h_at(state, belief, action_r, self._beta_arg())  # [*, AH, Θ]
         idx_t = theta[..., None, None].expand(*lp.shape[:-1], 1)
         return lp.gather(-1, idx_t).squeeze(-1)
 

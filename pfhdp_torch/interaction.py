@@ -103,12 +103,25 @@ def final_policy(robot: BayesianRobot, belief: torch.Tensor) -> tuple[torch.Tens
         ``(theta_max [batch], policy [batch, state])``.
     """
     game = robot.game
-    E, S = belief.shape[0], game.num_states
+    E, S, AR = belief.shape[0], game.num_states, game.num_actions_r
     theta_max = first_argmax(belief)
-    # every state with the E final beliefs as one group: [state, batch, ...]
-    plan = robot.plan_grouped(torch.arange(S), belief.unsqueeze(0).expand(S, E, -1))
-    w = plan.w.gather(-1, theta_max[None, :, None, None].expand(S, E, game.num_actions_r, 1))
-    return theta_max, first_argmax(w.squeeze(-1)).T
+    # every state with the E final beliefs as one group, [state, batch, ...], in chunks of
+    # states so that the planner's [state, batch, AH, AR, Θ] tensors stay bounded in size
+    per_state = E * game.reward[0].numel()
+    chunk = max(1, min(S, _POLICY_CHUNK // max(1, per_state)))
+    policy = torch.empty(E, S, dtype=torch.long)
+    for lo in range(0, S, chunk):
+        states = torch.arange(lo, min(S, lo + chunk))
+        n = states.shape[0]
+        plan = robot.plan_grouped(states, belief.unsqueeze(0).expand(n, E, -1))
+        w = plan.w.gather(-1, theta_max[None, :, None, None].expand(n, E, AR, 1))
+        policy[:, lo:lo + n] = first_argmax(w.squeeze(-1)).T
+    return theta_max, policy
+
+
+#: elements of the planner's largest [state, batch, AH, AR, Θ] tensor per chunk of states
+#: in :func:`final_policy` (16 MiB in float32)
+_POLICY_CHUNK = 1 << 22
 
 
 class StepOutput(NamedTuple):

@@ -27,7 +27,7 @@ from torch import nn
 from ._numerics import constant_exp, tie_tolerance
 from .planning import BeliefQ, BeliefSpacePlanner, bayes_update, first_argmax
 
-__all__ = ["BayesianRobot"]
+__all__ = ["BayesianRobot", "gather_action_r"]
 
 _HUMAN_MODELS = ("boltzmann", "rational")
 
@@ -117,8 +117,7 @@ class BayesianRobot(nn.Module):
             ``[*batch, action_h, theta]``.
         """
         lp = plan.log_pi_h if self.human_model == "boltzmann" else _rational_log_pi(plan.q)
-        idx = action_r[..., None, None, None].expand(*lp.shape[:-2], 1, lp.shape[-1])
-        return lp.gather(-2, idx).squeeze(-2)
+        return gather_action_r(lp, action_r)
 
     def update_from_log_lik(self, belief: torch.Tensor, log_lik: torch.Tensor) -> torch.Tensor:
         """b'(θ) ∝ exp(log_lik(θ)) b(θ) (Eq. 6); the rational model resets to the prior
@@ -140,6 +139,23 @@ class BayesianRobot(nn.Module):
         ll = self.human_log_lik(plan, action_r)  # [*batch, AH, Θ]
         idx = action_h[..., None, None].expand(*ll.shape[:-2], 1, ll.shape[-1])
         return self.update_from_log_lik(belief, ll.gather(-2, idx).squeeze(-2))
+
+
+def gather_action_r(x: torch.Tensor, action_r: torch.Tensor) -> torch.Tensor:
+    """``x[..., a_H, a_R, θ]`` at one a_R per batch element: ``x [*batch, AH, AR, Θ]``,
+    ``action_r`` broadcastable to ``[*batch]`` → ``[*batch, AH, Θ]``.
+
+    When ``action_r`` is the same along the last batch dim (shape ``[..., 1]``, e.g. one
+    robot action for all particles of an episode), the gather runs with that dim innermost,
+    which is the memory order of the planner's grouped outputs (a strided gather over it
+    reads one cache line per element)."""
+    if action_r.dim() >= 2 and action_r.shape[-1] == 1 and x.dim() == action_r.dim() + 3:
+        xm = x.movedim(-4, -1)  # [..., AH, AR, Θ, N]
+        shape = (*xm.shape[:-3], 1, *xm.shape[-2:])
+        idx = action_r[..., None, None, None].reshape(*action_r.shape[:-1], 1, 1, 1, 1)
+        return xm.gather(-3, idx.expand(shape)).squeeze(-3).movedim(-1, -3)
+    idx = action_r[..., None, None, None].expand(*x.shape[:-2], 1, x.shape[-1])
+    return x.gather(-2, idx).squeeze(-2)
 
 
 def _rational_log_pi(q: torch.Tensor) -> torch.Tensor:

@@ -394,7 +394,10 @@ class TrackerModel:
         # softmax(λ_R · util): Categorical normalises the logits itself
         logits = (self.robot.soft_rationality * plan.util).transpose(0, 1)  # [particle, batch, AR]
         ll = self.robot.human_log_lik(plan, a_r[:, None])  # [batch, particle, AH, Θ]
-        return dist.Categorical(logits=logits, validate_args=False), ll.transpose(0, 1)
+        # contiguous [particle, batch, AH, Θ]: the next prediction and the resampling gather
+        # from it
+        return (dist.Categorical(logits=logits, validate_args=False),
+                ll.transpose(0, 1).contiguous())
 
     def replay(self, b0: torch.Tensor, states: torch.Tensor, actions_r: torch.Tensor,
                actions_h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

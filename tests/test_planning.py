@@ -295,6 +295,55 @@ def test_evaluate_grouped_matches_naive_and_evaluate(name, depth, robot_model):
                                                atol=1e-12)
 
 
+@pytest.mark.parametrize("chunk", [None, 1])
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
+@pytest.mark.parametrize("depth", [1, 2])
+@pytest.mark.parametrize("name", ["stochastic", "terminal"])
+def test_wide_grouped_path_matches_naive_and_one_belief_at_a_time(name, depth, robot_model,
+                                                                   chunk):
+    # Many beliefs per group (N = 12 > the wide path's threshold of either robot model),
+    # in one chunk of groups or one group per chunk: every (group, n) entry equals the
+    # naive recursion and the one-belief evaluation (a different code path); β as a float,
+    # per group, and a 0-d tensor in the autograd graph.
+    game, ngame = _game_pair(name)
+    planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
+    if chunk is not None:
+        planner._WIDE_CHUNK = chunk
+    rng = np.random.default_rng(300 + depth)
+    G, N, TH_ = game.num_states, 12, game.num_thetas
+    state = torch.arange(G)
+    belief = torch.as_tensor(np.stack([_random_beliefs(rng, N, TH_) for _ in range(G)]))
+    betas = [0.6 + 0.4 * g for g in range(G)]
+    grad_beta = torch.tensor(1.3, dtype=F64, requires_grad=True)
+    per_group = torch.tensor(betas, dtype=F64)
+    out = planner.evaluate_grouped(state, belief, 1.3)
+    for g in range(G):
+        naive = _naive_for(planner, ngame, 1.3)
+        for n in range(N):
+            ref = _naive_tables(naive, depth, g, tuple(belief[g, n].tolist()))
+            for field in ("q", "log_pi_h", "w", "util"):
+                np.testing.assert_allclose(getattr(out, field)[g, n].numpy(), ref[field],
+                                           rtol=0, atol=ATOL, err_msg=f"{field} g={g} n={n}")
+    for beta in (per_group, grad_beta):
+        out = planner.evaluate_grouped(state, belief, beta)
+        for g in range(G):
+            b_g = betas[g] if beta is per_group else 1.3
+            # one belief at a time: the narrow code path
+            flat = planner.evaluate(torch.full((N,), g), belief[g], b_g)
+            for field in ("q", "log_pi_h", "w", "util"):
+                torch.testing.assert_close(getattr(out, field)[g].detach(),
+                                           getattr(flat, field), rtol=0, atol=1e-12)
+    # gradients flow to β through the wide path: d util / d β by finite differences
+    out = planner.evaluate_grouped(state, belief, grad_beta)
+    (g_auto,) = torch.autograd.grad(out.util.sum(), grad_beta)
+    eps = 1e-6
+    up = planner.evaluate_grouped(state, belief, 1.3 + eps).util.sum()
+    down = planner.evaluate_grouped(state, belief, 1.3 - eps).util.sum()
+    np.testing.assert_allclose(float(g_auto), float((up - down) / (2 * eps)), rtol=1e-5,
+                               atol=1e-8)
+
+
 def test_depth_zero_is_qstar_for_every_belief():
     game, _ = _game_pair("terminal")
     planner = BeliefSpacePlanner(game, depth=0)

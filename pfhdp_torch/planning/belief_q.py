@@ -138,6 +138,25 @@ def _m_soft_transposed(pi_s: torch.Tensor, w_n: torch.Tensor) -> torch.Tensor:
     return torch.cat([m, z], -2).transpose(-1, -2)
 
 
+def _m_wide(pi_s: torch.Tensor, w_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The tables of the wide depth-1 path (:meth:`BeliefSpacePlanner._level_one_wide`).
+
+    Args:
+        pi_s: π̃ = :func:`_scaled_pi` of π_H⁰, ``[*G, AH, AR, Θ]``; w_n: W⁰ at the
+            successors, ``[*G, AH, AR, K, AR', Θ]``.
+    Returns:
+        ``[M | π̃]`` ``[*G, AH·AR·K·AR' + AH·AR, Θ]`` with M[(a_H, a_R, k, a'), θ] =
+        π̃(a_H|s,a_R,θ) W⁰(s'_k, a', θ) followed by the rows π̃(a_H|s,a_R,θ), and W⁰ at the
+        successors as ``[*G, AH·AR·K, Θ, AR']``.
+    """
+    g = pi_s.shape[:-3]
+    th = pi_s.shape[-1]
+    m = (pi_s[..., None, None, :] * w_n).reshape(*g, -1, th)
+    z = pi_s.reshape(*g, -1, th)
+    w_t = w_n.transpose(-1, -2).reshape(*g, -1, th, w_n.shape[-2])
+    return torch.cat([m, z], -2).contiguous(), w_t.contiguous()
+
+
 def _first_argmax_outer(x: torch.Tensor) -> torch.Tensor:
     """:func:`first_argmax` over dim −2 of ``x [..., n, L]``, written as elementwise ops over
     the contiguous last dim (torch's argmax over an outer dim is not vectorised)."""
@@ -282,23 +301,29 @@ class BeliefSpacePlanner:
                 cache[key] = _m_transposed(entry.pi, w_n, inner).contiguous()
         return cache[key]
 
-    def _soft_tables(self, entry):
-        """([M | π̃]ᵀ ``[state, Θ, L + AH·AR]``, W⁰ at the successors ``[state, AH, AR, K,
-        AR', Θ]``) for the soft depth-1 step, cached with the leaf tables of one β;
-        ``None`` when the game is too large to keep them."""
+    def _state_tables(self, entry, key: str, build):
+        """``build(π̃ [state, AH, AR, Θ], W⁰ at the successors [state, AH, AR, K, AR', Θ])``
+        for every state, cached under ``key`` with the leaf tables of one β; ``None`` when
+        the game is too large to keep an [M | π̃] table."""
         cache = entry.m_tables
-        if "soft" not in cache:
+        if key not in cache:
             game = self.game
             S, TH = game.num_states, game.num_thetas
             AH, AR = game.num_actions_h, game.num_actions_r
             size = S * TH * (game.next_state[0].numel() * AR + AH * AR)
             if size > self._M_TABLE_MAX:
-                cache["soft"] = None
+                cache[key] = None
             else:
                 w_n = entry.w_flat.view(S, -1, TH)[game.next_state]  # [S, AH, AR, K, AR', Θ]
-                m_t = _m_soft_transposed(_scaled_pi(entry.log_pi), w_n).contiguous()
-                cache["soft"] = (m_t, w_n.contiguous())
-        return cache["soft"]
+                cache[key] = build(_scaled_pi(entry.log_pi), w_n)
+        return cache[key]
+
+    def _soft_tables(self, entry):
+        """([M | π̃]ᵀ ``[state, Θ, L + AH·AR]``, W⁰ at the successors ``[state, AH, AR, K,
+        AR', Θ]``) for the soft depth-1 step, cached with the leaf tables of one β;
+        ``None`` when the game is too large to keep them."""
+        return self._state_tables(entry, "soft", lambda pi_s, w_n: (
+            _m_soft_transposed(pi_s, w_n).contiguous(), w_n.contiguous()))
 
     def _leaf(self, state, beta, need_q: bool = True):
         """(Q⁰, log π_H⁰, W⁰) at ``state [*G]`` with a broadcast particle dim:
@@ -327,11 +352,14 @@ class BeliefSpacePlanner:
         if k == 0:
             return self._leaf(state, beta, need_q)
         if k == 1:
-            if self.robot_model == "soft":
+            soft = self.robot_model == "soft"
+            if belief.shape[-2] > (4 if soft else self._WIDE_MIN_ARGMAX):
+                return self._level_one_wide(state, belief, beta, soft)
+            if soft:
                 return self._level_one_soft(state, belief, beta)
             return self._level_one(state, belief, beta)
         game = self.game
-        _, log_pi_prev, _ = self._level(k - 1, state, belief, beta)
+        log_pi_prev = self._level(k - 1, state, belief, beta)[1]
         # Eq. 6 at level k-1 for every (a_H, a_R): b'(θ) ∝ π_H^{k-1}(a_H|s,b,a_R,θ) b(θ)
         b_next = bayes_update(belief[..., None, None, :], log_pi_prev)  # [*G, N, AH, AR, Θ]
         nxt = _take(game.next_state, state)  # [*G, AH, AR, K]
@@ -340,7 +368,7 @@ class BeliefSpacePlanner:
         b_succ = b_next.movedim(-4, -2).unsqueeze(-3)  # [*G, AH, AR, 1, N, Θ]
         b_succ = b_succ.expand(*nxt.shape, *b_succ.shape[-2:])  # [*G, AH, AR, K, N, Θ]
         beta_succ = beta if _is_scalar(beta) else beta[..., None, None, None].expand(nxt.shape)
-        _, _, w_succ = self._level(k - 1, nxt, b_succ, beta_succ, need_q=False)
+        w_succ = self._level(k - 1, nxt, b_succ, beta_succ, need_q=False)[2]
         w_succ = w_succ.expand(*b_succ.shape[:-1], *w_succ.shape[-2:])  # [*G,AH,AR,K,N,AR',Θ]
         # the robot's Eq. 4 utility at (s', b'): Σ_θ b'(θ) W^{k-1}(s', b', a_R', θ)
         util_succ = (w_succ @ b_succ.unsqueeze(-1)).squeeze(-1)  # [*G, AH, AR, K, N, AR']
@@ -472,6 +500,149 @@ class BeliefSpacePlanner:
             v = torch.einsum("...naj,...jat->...njt", p_r, w_j)
         v = v.view(*bshape, AH, AR, K, TH)  # [*G, N, AH, AR, K, Θ]
         return self._close_level_one(state, v, beta, const)
+
+    #: the wide path of depth 1 applies from this many beliefs per group on (argmax reading;
+    #: the soft reading from 5); below it the broadcast forms are cheaper
+    _WIDE_MIN_ARGMAX = 8
+    #: elements of the largest intermediate of one chunk of groups in the wide path (the
+    #: chunk's working set then stays in the core's cache)
+    _WIDE_CHUNK = 1 << 19
+
+    def _wide_tables(self, entry):
+        """Per-state tables of :meth:`_level_one_wide` for one β, cached with its leaf tables
+        (``None`` when the game is too large to keep them): ``[M | π̃]`` rows
+        ``[state, AH·AR·K·AR' + AH·AR, Θ]`` (:func:`_m_wide`) and W⁰ at the successors
+        ``[state, AH·AR·K, Θ, AR']``."""
+        return self._state_tables(entry, "wide", _m_wide)
+
+    def _level_one_wide(self, state, belief, beta, soft: bool):
+        """Depth 1 for many beliefs per group (a particle set), either reading of the robot:
+        the same numbers as :meth:`_level_one_soft` / :meth:`_level_one` (up to the order of
+        float sums), computed with the belief dim N innermost and in chunks of groups.
+
+        Per group (state s, beliefs b_n), with j = (a_H, a_R, k) and s'_j its successor:
+
+            U[j, a', n] = Σ_θ M[j, a', θ] b_n(θ),  M = π̃(a_H|s,a_R,θ) W⁰(s'_j, a', θ)  (matmul)
+            Z[a_H, a_R, n] = Σ_θ π̃(a_H|s,a_R,θ) b_n(θ)             (same matmul, extra rows)
+            util(s'_j, b'_n, a') = U / Z                          (b' = update⁰(b_n, s, a_R, a_H))
+            soft:   V⁰[j, θ, n] = Σ_{a'} softmax_{a'}(λ_R util)[j, a', n] W⁰(s'_j, a', θ)  (bmm)
+            argmax: V⁰[j, θ, n] = W⁰(s'_j, argmax_{a'} U[j, a', n], θ)              (gather)
+
+        then :meth:`_close_level_one` in the same layout. Every elementwise op and reduction
+        then runs over the contiguous N dim, the contraction over a' is one batched matmul of
+        ``[Θ, AR'] @ [AR', N]`` per (group, j), and no ``[*G, N, AH, AR, K, AR', Θ]`` product
+        is formed. Groups are processed in chunks (``_WIDE_CHUNK`` elements of U each) whose
+        outputs go straight into the result tensors.
+
+        Returns ``(Q¹, log π_H¹, W¹, util¹)``: ``[*G, N, AH, AR, Θ]`` (twice, views of
+        ``[*G, AH, AR, Θ, N]`` tensors), ``[*G, N, AR, Θ]`` and ``[*G, N, AR]``.
+        """
+        game = self.game
+        gshape, (N, TH) = state.shape, belief.shape[-2:]
+        state = state.reshape(-1)
+        belief = belief.reshape(-1, N, TH)
+        G = state.shape[0]
+        AH, AR, K = game.next_state.shape[1:]
+        A2, J = AR, AH * AR * K
+        L = J * A2
+        const = _is_scalar(beta)
+        tables = self._wide_tables(self._leaf_entry(beta)) if const else None
+        if not const:
+            beta = beta.reshape(-1)
+        dtype = belief.dtype
+        grad = torch.is_grad_enabled() and (
+            belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad)
+            or (tables is not None and tables[0].requires_grad))
+        q = torch.empty(G, AH, AR, TH, N, dtype=dtype)
+        log_pi = torch.empty_like(q)
+        w = torch.empty(G, AR, TH, N, dtype=dtype)
+        util = torch.empty(G, AR, N, dtype=dtype)
+        step = G if grad else max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
+        parts = []
+        for lo in range(0, G, step):
+            hi = min(G, lo + step)
+            s_c = state[lo:hi]
+            if tables is not None:
+                m_c, w_c = _take(tables[0], s_c), _take(tables[1], s_c)
+            else:
+                m_c, w_c = self._wide_tables_at(s_c, beta if const else beta[lo:hi])
+            out = None if grad else (q[lo:hi], log_pi[lo:hi], w[lo:hi], util[lo:hi])
+            parts.append(self._wide_chunk(s_c, belief[lo:hi], beta if const else beta[lo:hi],
+                                          m_c, w_c, soft, out))
+        if grad:
+            q, log_pi, w, util = parts[0]
+        q = q.permute(0, 4, 1, 2, 3).reshape(*gshape, N, AH, AR, TH)
+        log_pi = log_pi.permute(0, 4, 1, 2, 3).reshape(*gshape, N, AH, AR, TH)
+        w = w.permute(0, 3, 1, 2).reshape(*gshape, N, AR, TH)
+        util = util.transpose(1, 2).reshape(*gshape, N, AR)
+        return q, log_pi, w, util
+
+    def _wide_tables_at(self, state, beta):
+        """The rows of :meth:`_wide_tables` at ``state [C]`` for β that is not cached there
+        (per-group β, or a game too large to keep the tables)."""
+        game = self.game
+        TH = game.num_thetas
+        nxt = _take(game.next_state, state)  # [C, AH, AR, K]
+        if _is_scalar(beta):
+            entry = self._leaf_entry(beta)
+            w_n = _take(entry.w_flat.view(game.num_states, -1, TH), nxt)
+            log_pi0 = _take(entry.log_pi, state)
+        else:
+            log_pi0 = self._leaf(state, beta)[1].squeeze(-4)  # [C, AH, AR, Θ]
+            beta_succ = beta[..., None, None, None].expand(nxt.shape)
+            w_n = self._leaf(nxt, beta_succ, need_q=False)[2].squeeze(-3)
+        return _m_wide(_scaled_pi(log_pi0), w_n)
+
+    def _wide_chunk(self, state, belief, beta, m_rows, w_rows, soft: bool, out):
+        """One chunk of :meth:`_level_one_wide`: ``state [C]``, ``belief [C, N, Θ]``,
+        ``m_rows [C, L + AH·AR, Θ]``, ``w_rows [C, J, Θ, AR']``; writes ``(Q¹, log π_H¹, W¹,
+        util¹)`` in the layouts ``[C, AH, AR, Θ, N]``, ``[C, AR, Θ, N]``, ``[C, AR, N]`` into
+        ``out`` (or returns new tensors when ``out`` is None, e.g. under autograd)."""
+        game = self.game
+        C, N, TH = belief.shape
+        AH, AR, K = game.next_state.shape[1:]
+        A2, J = AR, AH * AR * K
+        L = J * A2
+        b_t = belief.transpose(-1, -2)  # [C, Θ, N]
+        if soft:
+            um = m_rows @ b_t  # [C, L + AH·AR, N]
+            z = um[:, L:].clamp_min(torch.finfo(um.dtype).tiny).view(C, AH, AR, 1, 1, N)
+            # λ_R · util(s'_j, b', a') = U · (λ_R / Z): one pass over U
+            u = um[:, :L].view(C, AH, AR, K, A2, N) * (self.soft_rationality / z)
+            p_r = torch.softmax(u, -2).view(C * J, A2, N)  # π_R(a' | s'_j, b')
+            v_out = None if out is None else out[0].view(C * J, TH, N) if K == 1 else None
+            v = torch.bmm(w_rows.view(C * J, TH, A2), p_r, out=v_out)  # [C·J, Θ, N]
+        else:
+            um = m_rows[:, :L] @ b_t  # [C, L, N]: Z > 0 does not move the argmax
+            a_star = _first_argmax_outer(um.view(C * J, A2, N))  # [C·J, N]
+            idx = a_star.view(C, J, 1, N).expand(C, J, TH, N)
+            v = w_rows.gather(-1, idx)  # W⁰(s'_j, a*, θ): [C, J, Θ, N]
+        v = v.view(C, AH, AR, K, TH, N)
+        if K == 1:
+            future = v.squeeze(3)
+        else:
+            future = (_take(game.next_prob, state)[..., None, None] * v).sum(3)
+        r = _take(game.reward, state).unsqueeze(-1)  # [C, AH, AR, Θ, 1]
+        if out is None:
+            q = torch.add(r, future, alpha=game.gamma)  # Eqs. 3, 7
+        else:
+            q = torch.add(r, future, alpha=game.gamma, out=out[0])
+        if self._has_terminal:
+            term = _take(game.terminal, state).view(C, 1, 1, 1, 1)
+            q = q.masked_fill_(term, 0.0) if out is not None else q.masked_fill(term, 0.0)
+        if _is_scalar(beta):
+            x = q if (isinstance(beta, float) and beta == 1.0) else beta * q
+        else:
+            x = beta.view(C, 1, 1, 1, 1) * q
+        if out is None:
+            log_pi = torch.log_softmax(x, 1)  # Eq. 1, over a_H
+            w = (log_pi.exp() * q).sum(1)  # W¹ [C, AR, Θ, N]
+            util = (w * b_t.unsqueeze(1)).sum(2)  # [C, AR, N]
+            return q, log_pi, w, util
+        log_pi = torch.log_softmax(x, 1, out=out[1])
+        torch.sum(log_pi.exp().mul_(q), 1, out=out[2])
+        torch.sum(out[2] * b_t.unsqueeze(1), 2, out=out[3])
+        return out
 
     def _close_level_one(self, state, v, beta, const: bool):
         """Q¹, log π_H¹ and W¹ from the continuation values ``v`` = V⁰(s'_k, b', θ)
@@ -639,14 +810,16 @@ class BeliefSpacePlanner:
             if beta.dim() > 0:
                 beta = beta.expand(state.shape)
         try:
-            q, log_pi, w = self._level(d, state, belief, beta)
+            out = self._level(d, state, belief, beta)
         finally:
             self._grad_entry = None
+        q, log_pi, w = out[:3]
         n = belief.shape[-2]
         q = q.expand(*state.shape, n, *q.shape[-3:])
         log_pi = log_pi.expand_as(q)
         w = w.expand(*state.shape, n, *w.shape[-2:])
-        util = (w * belief.unsqueeze(-2)).sum(-1)  # Σ_θ b(θ) W(a_R, θ)
+        # Σ_θ b(θ) W(a_R, θ) (the wide depth-1 path returns it)
+        util = out[3] if len(out) > 3 else (w * belief.unsqueeze(-2)).sum(-1)
         return BeliefQ(q=q, log_pi_h=log_pi, w=w, util=util)
 
 

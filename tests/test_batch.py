@@ -1,0 +1,91 @@
+"""Batched episodes: E episodes in one call are the E single-episode runs (same seeds), for
+both rejuvenations of the tracker and both robot models inside the human's planning, on a
+real model file; the per-episode cost falls with the batch size (a ratio measured in this
+process); and benchmarks/bench_batch.py runs (smoke mode)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from pfhdp_torch import build_agents, load_model, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+EXACT = ("theta", "state", "final_state", "action_r", "action_h", "theta_max", "policy")
+CLOSE = ("reward", "belief_r", "belief_h", "ess")
+
+
+def _agents(model: str, rejuvenation: str, robot_model: str, particles: int = 24):
+    cfg = load_model(model)
+    cfg.tracker.rejuvenation = rejuvenation
+    cfg.tracker.num_particles = particles
+    cfg.human.robot_model = robot_model
+    return build_agents(cfg, algo="pfhdp")
+
+
+@pytest.mark.parametrize("robot_model", ["soft", "argmax"])
+@pytest.mark.parametrize("rejuvenation", ["move", "jitter"])
+def test_batched_episodes_equal_single_episode_runs(rejuvenation, robot_model):
+    # 12 steps: the resample-move runs after step 10 (a replay of the window); 24 particles
+    # (+ the robot's own belief): the planner's many-beliefs path for either robot model
+    seeds = [3, 4, 5, 6, 7]
+    batch = simulate(_agents("chefworld-4x3", rejuvenation, robot_model), steps=12, seeds=seeds)
+    for e, seed in enumerate(seeds):
+        alone = simulate(_agents("chefworld-4x3", rejuvenation, robot_model), steps=12,
+                         seeds=[seed])
+        for f in EXACT:
+            assert torch.equal(getattr(batch, f)[e], getattr(alone, f)[0]), (f, seed)
+        for f in CLOSE:
+            # float32: the same arithmetic up to the order of float sums (a reduction over
+            # particles runs along a strided dim in a batch): a few ulps
+            torch.testing.assert_close(getattr(batch, f)[e], getattr(alone, f)[0],
+                                       rtol=1e-6, atol=1e-7, equal_nan=True, msg=f)
+
+
+def _cost_per_episode_step(agents, episodes: int, steps: int) -> float:
+    """Least CPU time per episode-step over three runs (CPU time: steadier under load)."""
+    best = float("inf")
+    for _ in range(3):
+        c0 = time.thread_time()
+        simulate(agents, steps=steps, seeds=list(range(episodes)))
+        best = min(best, (time.thread_time() - c0) / (episodes * steps))
+    return best
+
+
+@pytest.mark.slow
+def test_per_episode_cost_falls_with_the_batch_size():
+    # ChefWorld 10 × 6, N_b = 100, jitter tracker, one thread: 50 batched episodes cost well
+    # under one episode's cost per episode-step, and no more per episode than 10 do
+    # (measured ≈ 0.3 and ≈ 0.9); the bounds leave room for a noisy machine
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        ag = _agents("chefworld-10x6", "jitter", "soft", particles=100)
+        simulate(ag, steps=2, seeds=[0])  # warm-up: leaf tables
+        one = _cost_per_episode_step(ag, 1, 10)
+        ten = _cost_per_episode_step(ag, 10, 5)
+        fifty = _cost_per_episode_step(ag, 50, 3)
+    finally:
+        torch.set_num_threads(before)
+    assert fifty <= 0.6 * one, (one, ten, fifty)
+    assert fifty <= 1.25 * ten, (one, ten, fifty)
+
+
+def test_bench_batch_smoke(capsys):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        bench_batch = importlib.import_module("bench_batch")
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    threads = torch.get_num_threads()
+    try:
+        assert bench_batch.main(["--smoke"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    assert "E=    1" in out and "E=    3" in out and "ratio" in out and "threads 1" in out
