@@ -113,9 +113,14 @@ def final_policy(robot: BayesianRobot, belief: torch.Tensor) -> tuple[torch.Tens
     for lo in range(0, S, chunk):
         states = torch.arange(lo, min(S, lo + chunk))
         n = states.shape[0]
-        plan = robot.plan_grouped(states, belief.unsqueeze(0).expand(n, E, -1))
-        w = plan.w.gather(-1, theta_max[None, :, None, None].expand(n, E, AR, 1))
-        policy[:, lo:lo + n] = first_argmax(w.squeeze(-1)).T
+        beliefs = belief.unsqueeze(0).expand(n, E, -1)
+        if type(robot).plan_grouped is BayesianRobot.plan_grouped:
+            # W at θ_max only (the planner skips the other θ where it can)
+            w = robot.planner.w_at_theta(states, beliefs, robot._beta_arg(), theta_max)
+        else:  # a robot with its own plan (baselines)
+            w = robot.plan_grouped(states, beliefs).w.gather(
+                -1, theta_max[None, :, None, None].expand(n, E, AR, 1)).squeeze(-1)
+        policy[:, lo:lo + n] = first_argmax(w).T
     return theta_max, policy
 
 

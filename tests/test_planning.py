@@ -344,6 +344,30 @@ def test_wide_grouped_path_matches_naive_and_one_belief_at_a_time(name, depth, r
                                atol=1e-8)
 
 
+@pytest.mark.parametrize("n", [1, 12])
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
+@pytest.mark.parametrize("depth", [1, 2])
+@pytest.mark.parametrize("name", ["stochastic", "terminal"])
+def test_w_at_theta_is_the_w_column_of_evaluate(name, depth, robot_model, n):
+    # the final policy's shortcut (W at one θ per belief) against evaluate_grouped's W
+    # gathered at θ, in one chunk of states and one state per chunk
+    game, _ = _game_pair(name)
+    planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
+    rng = np.random.default_rng(400 + n)
+    G = game.num_states
+    belief = torch.as_tensor(_random_beliefs(rng, n, game.num_thetas))
+    beliefs = belief.unsqueeze(0).expand(G, n, -1)
+    theta = torch.as_tensor(rng.integers(0, game.num_thetas, n))
+    w = planner.evaluate_grouped(torch.arange(G), beliefs, 1.3).w  # [G, n, AR, Θ]
+    ref = w.gather(-1, theta[None, :, None, None].expand(G, n, w.shape[-2], 1)).squeeze(-1)
+    for chunk in (None, 1):
+        if chunk is not None:
+            planner._WIDE_CHUNK = chunk
+        got = planner.w_at_theta(torch.arange(G), beliefs, 1.3, theta)
+        torch.testing.assert_close(got, ref, rtol=0, atol=1e-12)
+
+
 def test_depth_zero_is_qstar_for_every_belief():
     game, _ = _game_pair("terminal")
     planner = BeliefSpacePlanner(game, depth=0)

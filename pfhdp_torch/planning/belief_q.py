@@ -577,6 +577,78 @@ class BeliefSpacePlanner:
         util = util.transpose(1, 2).reshape(*gshape, N, AR)
         return q, log_pi, w, util
 
+    def w_at_theta(self, state: torch.Tensor, belief: torch.Tensor,
+                   beta: float | torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        """Wᵈ(s, b_n, a_R, θ_n) for N beliefs per state, each at its own θ_n: what the final
+        policy (Eq. 18) needs.
+
+        Args:
+            state: ``[G]`` long; belief: ``[G, N, Θ]``; theta: ``[N]`` long; beta: as
+                :meth:`evaluate`.
+        Returns:
+            ``[G, N, action_r]``; the numbers of ``evaluate_grouped(...).w`` at θ_n (up to the
+            order of float sums). At depth 1 with one constant β only the θ_n column of the
+            contraction over a' and of Eqs. 3 and 1 is computed (Θ times less of that work);
+            otherwise it evaluates every θ and gathers.
+        """
+        state = torch.as_tensor(state, dtype=torch.long)
+        theta = torch.as_tensor(theta, dtype=torch.long)
+        const = isinstance(beta, (int, float)) or (
+            isinstance(beta, torch.Tensor) and beta.dim() == 0 and not beta.requires_grad)
+        if self.depth != 1 or not const or state.dim() != 1:
+            w = self.evaluate_grouped(state, belief, beta).w  # [G, N, AR, Θ]
+            idx = theta[None, :, None, None].expand(*w.shape[:-1], 1)
+            return w.gather(-1, idx).squeeze(-1)
+        beta = float(beta)
+        tables = self._wide_tables(self._leaf_entry(beta))
+        game = self.game
+        G, N = belief.shape[:2]
+        AH, AR, K = game.next_state.shape[1:]
+        L = AH * AR * K * AR
+        out = torch.empty(G, AR, N, dtype=belief.dtype)
+        step = max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
+        for lo in range(0, G, step):
+            s_c = state[lo:lo + step]
+            if tables is not None:
+                m_c, w_c = _take(tables[0], s_c), _take(tables[1], s_c)
+            else:
+                m_c, w_c = self._wide_tables_at(s_c, beta)
+            self._w_at_theta_chunk(s_c, belief[lo:lo + step], beta, theta, m_c, w_c,
+                                   out[lo:lo + step])
+        return out.transpose(1, 2)
+
+    def _w_at_theta_chunk(self, state, belief, beta, theta, m_rows, w_rows, out):
+        """One chunk of :meth:`w_at_theta` (the layouts of :meth:`_wide_chunk`), written
+        into ``out [C, AR, N]``."""
+        game = self.game
+        C, N, TH = belief.shape
+        AH, AR, K = game.next_state.shape[1:]
+        A2, J = AR, AH * AR * K
+        L = J * A2
+        b_t = belief.transpose(-1, -2)  # [C, Θ, N]
+        w_th = w_rows.index_select(2, theta)  # W⁰(s'_j, a', θ_n): [C, J, N, AR']
+        if self.robot_model == "soft":
+            um = m_rows @ b_t  # [C, L + AH·AR, N]
+            z = um[:, L:].clamp_min(torch.finfo(um.dtype).tiny).view(C, AH, AR, 1, 1, N)
+            u = um[:, :L].view(C, AH, AR, K, A2, N) * (self.soft_rationality / z)
+            p_r = torch.softmax(u, -2).view(C, J, A2, N)
+            v = (w_th.transpose(-1, -2) * p_r).sum(-2)  # V⁰(s'_j, b', θ_n): [C, J, N]
+        else:
+            um = m_rows[:, :L] @ b_t
+            a_star = _first_argmax_outer(um.view(C * J, A2, N)).view(C, J, N, 1)
+            v = w_th.gather(-1, a_star).squeeze(-1)
+        v = v.view(C, AH, AR, K, N)
+        if K == 1:
+            future = v.squeeze(3)
+        else:
+            future = (_take(game.next_prob, state)[..., None] * v).sum(3)
+        r = _take(game.reward, state).index_select(-1, theta)  # [C, AH, AR, N]
+        q = torch.add(r, future, alpha=game.gamma)  # Eqs. 3, 7 at θ_n
+        if self._has_terminal:
+            q = q.masked_fill_(_take(game.terminal, state).view(C, 1, 1, 1), 0.0)
+        log_pi = torch.log_softmax(q if beta == 1.0 else beta * q, 1)  # Eq. 1 over a_H
+        torch.sum(log_pi.exp_().mul_(q), 1, out=out)
+
     def _wide_tables_at(self, state, beta):
         """The rows of :meth:`_wide_tables` at ``state [C]`` for β that is not cached there
         (per-group β, or a game too large to keep the tables)."""
