@@ -621,22 +621,15 @@ class BeliefSpacePlanner:
         """One chunk of :meth:`w_at_theta` (the layouts of :meth:`_wide_chunk`), written
         into ``out [C, AR, N]``."""
         game = self.game
-        C, N, TH = belief.shape
+        C, N = belief.shape[:2]
         AH, AR, K = game.next_state.shape[1:]
-        A2, J = AR, AH * AR * K
-        L = J * A2
-        b_t = belief.transpose(-1, -2)  # [C, Θ, N]
+        soft = self.robot_model == "soft"
+        nxt = self._next_robot(m_rows, belief.transpose(-1, -2), soft)
         w_th = w_rows.index_select(2, theta)  # W⁰(s'_j, a', θ_n): [C, J, N, AR']
-        if self.robot_model == "soft":
-            um = m_rows @ b_t  # [C, L + AH·AR, N]
-            z = um[:, L:].clamp_min(torch.finfo(um.dtype).tiny).view(C, AH, AR, 1, 1, N)
-            u = um[:, :L].view(C, AH, AR, K, A2, N) * (self.soft_rationality / z)
-            p_r = torch.softmax(u, -2).view(C, J, A2, N)
-            v = (w_th.transpose(-1, -2) * p_r).sum(-2)  # V⁰(s'_j, b', θ_n): [C, J, N]
+        if soft:  # V⁰(s'_j, b', θ_n) = Σ_{a'} π_R(a') W⁰(s'_j, a', θ_n): [C, J, N]
+            v = (w_th.transpose(-1, -2) * nxt).sum(-2)
         else:
-            um = m_rows[:, :L] @ b_t
-            a_star = _first_argmax_outer(um.view(C * J, A2, N)).view(C, J, N, 1)
-            v = w_th.gather(-1, a_star).squeeze(-1)
+            v = w_th.gather(-1, nxt.unsqueeze(-1)).squeeze(-1)
         v = v.view(C, AH, AR, K, N)
         if K == 1:
             future = v.squeeze(3)
@@ -665,6 +658,23 @@ class BeliefSpacePlanner:
             w_n = self._leaf(nxt, beta_succ, need_q=False)[2].squeeze(-3)
         return _m_wide(_scaled_pi(log_pi0), w_n)
 
+    def _next_robot(self, m_rows, b_t, soft: bool) -> torch.Tensor:
+        """The human's model of the robot's next action at every successor s'_j and updated
+        belief b'_n (:meth:`_level_one_wide`): ``m_rows [C, L + AH·AR, Θ]``, ``b_t [C, Θ,
+        N]`` → π_R(a' | s'_j, b'_n) ``[C, J, AR', N]`` (soft) or the argmax a* ``[C, J, N]``."""
+        game = self.game
+        C, N = b_t.shape[0], b_t.shape[-1]
+        AH, AR, K = game.next_state.shape[1:]
+        L = AH * AR * K * AR
+        if not soft:
+            um = m_rows[:, :L] @ b_t  # [C, L, N]: Z > 0 does not move the argmax
+            return _first_argmax_outer(um.view(-1, AR, N)).view(C, -1, N)
+        um = m_rows @ b_t  # [C, L + AH·AR, N]
+        z = um[:, L:].clamp_min(torch.finfo(um.dtype).tiny).view(C, AH, AR, 1, 1, N)
+        # λ_R · util(s'_j, b', a') = U · (λ_R / Z): one pass over U
+        u = um[:, :L].view(C, AH, AR, K, AR, N) * (self.soft_rationality / z)
+        return torch.softmax(u, -2).view(C, -1, AR, N)
+
     def _wide_chunk(self, state, belief, beta, m_rows, w_rows, soft: bool, out):
         """One chunk of :meth:`_level_one_wide`: ``state [C]``, ``belief [C, N, Θ]``,
         ``m_rows [C, L + AH·AR, Θ]``, ``w_rows [C, J, Θ, AR']``; writes ``(Q¹, log π_H¹, W¹,
@@ -674,20 +684,14 @@ class BeliefSpacePlanner:
         C, N, TH = belief.shape
         AH, AR, K = game.next_state.shape[1:]
         A2, J = AR, AH * AR * K
-        L = J * A2
         b_t = belief.transpose(-1, -2)  # [C, Θ, N]
+        nxt = self._next_robot(m_rows, b_t, soft)
         if soft:
-            um = m_rows @ b_t  # [C, L + AH·AR, N]
-            z = um[:, L:].clamp_min(torch.finfo(um.dtype).tiny).view(C, AH, AR, 1, 1, N)
-            # λ_R · util(s'_j, b', a') = U · (λ_R / Z): one pass over U
-            u = um[:, :L].view(C, AH, AR, K, A2, N) * (self.soft_rationality / z)
-            p_r = torch.softmax(u, -2).view(C * J, A2, N)  # π_R(a' | s'_j, b')
             v_out = None if out is None else out[0].view(C * J, TH, N) if K == 1 else None
-            v = torch.bmm(w_rows.view(C * J, TH, A2), p_r, out=v_out)  # [C·J, Θ, N]
+            v = torch.bmm(w_rows.view(C * J, TH, A2), nxt.view(C * J, A2, N),
+                          out=v_out)  # [C·J, Θ, N]
         else:
-            um = m_rows[:, :L] @ b_t  # [C, L, N]: Z > 0 does not move the argmax
-            a_star = _first_argmax_outer(um.view(C * J, A2, N))  # [C·J, N]
-            idx = a_star.view(C, J, 1, N).expand(C, J, TH, N)
+            idx = nxt.view(C, J, 1, N).expand(C, J, TH, N)
             v = w_rows.gather(-1, idx)  # W⁰(s'_j, a*, θ): [C, J, Θ, N]
         v = v.view(C, AH, AR, K, TH, N)
         if K == 1:
