@@ -29,7 +29,9 @@ and the scales (the two smallest of each environment), to check the pipeline fas
 from __future__ import annotations
 
 import hashlib
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 
@@ -55,6 +57,8 @@ ABLATION_BETAS = (0.5, 1.0, 5.0, 10.0)
 ABLATION_MODEL = "chefworld-4x3"
 ABLATION_PRIOR_CONCENTRATION = 200.0
 FIGURE_NAMES = ("2a", "2b", "3a", "3b", "4a", "4b")
+#: longest unit key (file names stay well below the usual 255-byte limit)
+KEY_MAX = 160
 
 ALGO_LABELS = {
     "pfhdp": "PFHDP",
@@ -85,6 +89,8 @@ class Unit:
         beta: the human's β (and β_R); ``None`` keeps the model file's.
         init: ``"prior"`` (b_R⁽⁰⁾ = prior, flat particle prior) or ``"random-guess"``
             (b_H⁽⁰⁾ random on the simplex, particle prior around it).
+        overrides: model-file keys set on top of the file, ``(("human.depth", 2), …)``
+            (``pfhdp sweep``; docs/sweeps.md).
     """
 
     model: str
@@ -92,12 +98,19 @@ class Unit:
     steps: int
     beta: float | None = None
     init: str = "prior"
+    overrides: tuple[tuple[str, bool | int | float | str], ...] = ()
 
     @property
     def key(self) -> str:
-        """A readable file-name stem."""
+        """A readable file-name stem (at most :data:`KEY_MAX` characters; the unit file's
+        hash tells units apart whose overrides do not fit)."""
         beta = "file" if self.beta is None else f"{self.beta:g}"
-        return f"{self.model}__{self.algo}__beta-{beta}__T{self.steps}__{self.init}"
+        model = Path(self.model).stem if self.model.endswith(".toml") else self.model
+        key = f"{model}__{self.algo}__beta-{beta}__T{self.steps}__{self.init}"
+        extra = "".join(f"__{k}={v:g}" if isinstance(v, float) else f"__{k}={v}"
+                        for k, v in self.overrides)
+        extra = re.sub(r"[^A-Za-z0-9._=+-]", "_", extra)
+        return key + (extra if len(key) + len(extra) <= KEY_MAX else "__overrides")
 
 
 @dataclass(frozen=True)

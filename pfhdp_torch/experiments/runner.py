@@ -39,19 +39,23 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
 
+import tomllib
 import torch
 
-from ..config import ModelConfig, load_model
+from ..config import ModelConfig, load_model, parse_model
+from ..errors import PFHDPError
 from ..game import CIRLGame
 from ..metrics import convergence_step, mean_se
 from ..outputs import atomic_write, json_bytes, write_outputs
 from ..planning import value_iteration
 from ..simulate import build_agents, metrics_rows, simulate
+from ..threads import configure_threads
 from .figures import (
     ABLATION_PRIOR_CONCENTRATION,
     FIGURE_NAMES,
@@ -63,12 +67,30 @@ from .figures import (
 
 __all__ = [
     "FigureRun",
+    "GameCache",
+    "LocalExecutor",
     "UnitData",
+    "UnitJob",
+    "UnitResult",
+    "UnitVerifier",
+    "UnitsFailed",
+    "compute_unit",
     "estimate_reproduce",
+    "estimate_units",
+    "git_state",
     "load_unit",
+    "model_with_overrides",
+    "package_versions",
+    "progress_bar",
+    "remove_stale_temporaries",
     "reproduce",
     "run_unit",
+    "run_units",
+    "summarize_unit",
+    "unit_config",
+    "unit_csv",
     "unit_path",
+    "recorded_seconds",
     "unit_spec",
     "verify_unit",
 ]
@@ -92,8 +114,27 @@ def _baseline_settings(algo: str) -> dict | None:
     return None
 
 
-def _unit_config(unit: Unit) -> ModelConfig:
-    cfg = load_model(unit.model)
+def model_with_overrides(cfg: ModelConfig, overrides: Iterable[tuple[str, object]]
+                         ) -> ModelConfig:
+    """``cfg`` with model-file keys ``"section.key"`` set to new values, validated like a
+    model file (:func:`~pfhdp_torch.config.parse_model`).
+
+    Raises:
+        ModelFileError: naming the model file and the key whose value is not valid.
+    """
+    overrides = list(overrides)
+    if not overrides:
+        return cfg
+    data = tomllib.loads(cfg.to_toml())
+    for key, value in overrides:
+        section, _, name = key.partition(".")
+        data.setdefault(section, {})[name] = value
+    return parse_model(data, path=cfg.path)
+
+
+def unit_config(unit: Unit) -> ModelConfig:
+    """The model file of ``unit``: its file, its overrides, its initial beliefs."""
+    cfg = model_with_overrides(load_model(unit.model), unit.overrides)
     if unit.init == "random-guess":
         cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(
             cfg.tracker, prior_concentration=ABLATION_PRIOR_CONCENTRATION))
@@ -106,9 +147,12 @@ def unit_spec(unit: Unit, seeds: Sequence[int]) -> dict:
     """Everything the numbers of ``unit`` depend on (hashed into its file name)."""
     from .. import __version__
 
-    cfg = _unit_config(unit)
+    cfg = unit_config(unit)
+    fields = asdict(unit)
+    if not unit.overrides:  # units without overrides keep the hashes they always had
+        del fields["overrides"]
     return {
-        "unit": asdict(unit),
+        "unit": fields,
         "seeds": [int(s) for s in seeds],
         "model_file": cfg.to_toml(),
         "algo_settings": _baseline_settings(unit.algo),
@@ -124,32 +168,44 @@ def unit_path(out: str | Path, unit: Unit, seeds: Sequence[int]) -> Path:
     return Path(out) / "units" / f"{unit.key}-{hashlib.sha256(blob).hexdigest()[:12]}.csv"
 
 
-class _GameCache:
-    """Model files, games and Q* shared by the units of one run."""
+class GameCache:
+    """Games and Q* shared by the units of one run (or of one worker process), keyed by
+    the model file's ``[game]`` section; at most ``max_games`` are kept (least recently
+    used go first; ``None``: all)."""
 
-    def __init__(self):
-        self._games: dict[str, tuple[CIRLGame, torch.Tensor]] = {}
+    def __init__(self, max_games: int | None = None):
+        self.max_games = max_games
+        self._games: OrderedDict[str, tuple[CIRLGame, torch.Tensor]] = OrderedDict()
 
-    def get(self, model: str) -> tuple[CIRLGame, torch.Tensor]:
-        hit = self._games.get(model)
+    def get(self, cfg: ModelConfig) -> tuple[CIRLGame, torch.Tensor]:
+        key = json.dumps([cfg.name, cfg.game], sort_keys=True)
+        hit = self._games.get(key)
         if hit is None:
-            game = load_model(model).build_game()
-            hit = self._games[model] = (game, value_iteration(game))
+            game = cfg.build_game()
+            hit = self._games[key] = (game, value_iteration(game))
+            if self.max_games is not None and len(self._games) > self.max_games:
+                self._games.popitem(last=False)
+        self._games.move_to_end(key)
         return hit
 
 
-def run_unit(unit: Unit, seeds: Sequence[int], *, cache: _GameCache | None = None,
-             progress: Callable[[int], None] | None = None) -> list[dict]:
+def run_unit(unit: Unit, seeds: Sequence[int], *, cache: GameCache | None = None,
+             progress: Callable[[int], None] | None = None,
+             cfg: ModelConfig | None = None) -> list[dict]:
     """Run one unit (all seeds as one batch) and return its per-step metric rows.
 
-    Columns: :data:`CSV_COLUMNS` — ``model, beta, init`` and those of
-    :func:`~pfhdp_torch.simulate.metrics_rows`.
+    Args:
+        cfg: the unit's model file (:func:`unit_config`; loaded when not given — a
+            worker elsewhere gets it from the caller and needs no model files).
+    Returns:
+        rows with the columns :data:`CSV_COLUMNS` — ``model, beta, init`` and those of
+        :func:`~pfhdp_torch.simulate.metrics_rows`.
     """
     from ..baselines import BUILDERS
 
-    cache = _GameCache() if cache is None else cache
-    cfg = _unit_config(unit)
-    game, qstar = cache.get(unit.model)
+    cache = GameCache() if cache is None else cache
+    cfg = unit_config(unit) if cfg is None else cfg
+    game, qstar = cache.get(cfg)
     if unit.algo in BUILDERS:
         agents = BUILDERS[unit.algo](cfg, game, unit.beta, qstar=qstar)
     else:
@@ -166,13 +222,14 @@ def run_unit(unit: Unit, seeds: Sequence[int], *, cache: _GameCache | None = Non
     return [{**head, **row} for row in metrics_rows(result, algo=unit.algo, game=game)]
 
 
-def _csv_text(rows: list[dict]) -> str:
+def unit_csv(rows: list[dict]) -> bytes:
+    """The bytes of a unit file: :data:`CSV_COLUMNS`, floats to 6 significant digits."""
     buf = io.StringIO(newline="")
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CSV_COLUMNS)
     for r in rows:
         w.writerow([f"{r[k]:.6g}" if isinstance(r[k], float) else r[k] for k in CSV_COLUMNS])
-    return buf.getvalue()
+    return buf.getvalue().encode()
 
 
 def _digest_path(path: Path) -> Path:
@@ -227,7 +284,7 @@ def verify_unit(path: str | Path, unit: Unit, seeds: Sequence[int]) -> str | Non
     return None
 
 
-def _remove_stale_temporaries(out: Path) -> None:
+def remove_stale_temporaries(out: Path) -> None:
     """Delete temporary files a killed run left behind (one run per ``DIR`` at a time)."""
     for folder in [out / "units", *(out / n for n in FIGURE_NAMES), out]:
         if folder.is_dir():
@@ -237,6 +294,125 @@ def _remove_stale_temporaries(out: Path) -> None:
         for stage in out.glob(".*.tmp-*"):
             if stage.is_dir():
                 shutil.rmtree(stage, ignore_errors=True)
+
+
+# -------------------------------------------------------------- executing
+@dataclass(frozen=True)
+class UnitJob:
+    """One unit to compute: the unit, its model file with the unit's overrides, the
+    file it will be written to (by the caller)."""
+
+    unit: Unit
+    cfg: ModelConfig
+    path: Path
+
+
+@dataclass(frozen=True)
+class UnitResult:
+    """What a task returns: the unit file's bytes and its compute time (wall, seconds)."""
+
+    data: bytes
+    seconds: float
+
+
+def compute_unit(unit: Unit, cfg: ModelConfig, seeds: Sequence[int], *, cache=None,
+                 progress: Callable[[int], None] | None = None) -> UnitResult:
+    """Run one unit with torch on one thread and return its CSV bytes (the unit file)."""
+    threads = torch.get_num_threads()
+    configure_threads(1)  # byte-identical results, and workers do not oversubscribe cores
+    try:
+        t0 = time.perf_counter()
+        rows = run_unit(unit, seeds, cache=cache, progress=progress, cfg=cfg)
+        return UnitResult(unit_csv(rows), round(time.perf_counter() - t0, 3))
+    finally:
+        torch.set_num_threads(threads)
+
+
+class LocalExecutor:
+    """Run the units here, one after another, sharing games and Q* between them."""
+
+    name = "local"
+
+    def __init__(self):
+        self.cache = GameCache()
+        self.workers = 1
+
+    def __enter__(self) -> LocalExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.cache = None
+
+    def describe(self) -> dict:
+        return {"executor": "local", "workers": 1}
+
+    def map_units(self, jobs: Sequence[UnitJob], seeds: Sequence[int], *,
+                  progress: Callable[[int], None] | None = None
+                  ) -> Iterator[tuple[UnitJob, UnitResult | Exception]]:
+        """``(job, result or the exception it raised)`` in the order of ``jobs``;
+        ``progress(n)`` is called after every n steps."""
+        for job in jobs:
+            try:
+                res = compute_unit(job.unit, job.cfg, seeds, cache=self.cache,
+                                   progress=progress)
+            except Exception as exc:  # noqa: BLE001 — reported per unit by the caller
+                yield job, exc
+            else:
+                yield job, res
+
+
+
+class UnitsFailed(PFHDPError, RuntimeError):
+    """Some units raised; the others were finished and written (a new run with the same
+    arguments computes only the failed ones)."""
+
+    def __init__(self, failures: Sequence[tuple[Unit, BaseException]], total: int):
+        self.failures = list(failures)
+        lines = "; ".join(f"unit {u.key}: {type(e).__name__}: {e}" for u, e in self.failures)
+        super().__init__(f"{len(self.failures)} of {total} units failed (the finished ones "
+                         f"are kept; run again to retry the failed ones): {lines}")
+
+
+class UnitVerifier:
+    """Whether unit files can be reused (each file checked once per run)."""
+
+    def __init__(self, seeds: Sequence[int]):
+        self.seeds = list(seeds)
+        self.known: dict[Path, str | None] = {}  # file → why it cannot be reused (None: ok)
+
+    def intact(self, unit: Unit, path: Path, note: bool = True) -> bool:
+        if path not in self.known:
+            self.known[path] = verify_unit(path, unit, self.seeds)
+            if note and self.known[path] not in (None, "missing"):
+                print(f"note: unit file {path} cannot be reused: {self.known[path]}; "
+                      "recomputing it", file=sys.stderr)
+        return self.known[path] is None
+
+
+def run_units(jobs: Sequence[UnitJob], seeds: Sequence[int], *, executor,
+              progress: Callable[[int], None] | None = None,
+              on_unit_done: Callable[[Unit, Path], None] | None = None) -> list[Unit]:
+    """Compute ``jobs`` with ``executor`` and write each unit file as soon as it arrives
+    (digest first, then the file, each atomically; ``<unit>.time.json`` beside it).
+
+    Returns:
+        the units written, in the order they finished.
+    Raises:
+        UnitsFailed: after every other unit was written, when some raised.
+    """
+    written, failures = [], []
+    for job, res in executor.map_units(jobs, seeds, progress=progress):
+        if isinstance(res, Exception):
+            failures.append((job.unit, res))
+            continue
+        _write_unit(job.path, res.data)
+        atomic_write(job.path.with_suffix(".time.json"), json_bytes({"seconds": res.seconds}))
+        written.append(job.unit)
+        if on_unit_done is not None:
+            on_unit_done(job.unit, job.path)
+    if failures:
+        raise UnitsFailed(failures, len(jobs)) from failures[0][1]
+    return written
 
 
 # ------------------------------------------------------------------ loading
@@ -277,7 +453,7 @@ def load_unit(path: str | Path, unit: Unit) -> UnitData:
 
 
 # ---------------------------------------------------------------- manifest
-def _versions() -> dict:
+def package_versions() -> dict:
     out = {"python": platform.python_version()}
     for dist in ("torch", "pyro-ppl", "numpy", "matplotlib", "pfhdp-torch"):
         try:
@@ -287,7 +463,7 @@ def _versions() -> dict:
     return out
 
 
-def _git_state() -> dict:
+def git_state() -> dict:
     root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
@@ -300,7 +476,7 @@ def _git_state() -> dict:
     return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
 
 
-def _summarize(data: UnitData) -> dict:
+def summarize_unit(data: UnitData) -> dict:
     """Final and plateau (last 10 % of steps) values, mean ± s.e. over seeds."""
 
     def ms(x):
@@ -365,35 +541,46 @@ def _resolve(names: Iterable[str] | str | None) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def estimate_units(units: Iterable[tuple[Unit, ModelConfig, dict[str, str]]], seeds: int):
+    """Memory (the largest unit) and time (all units) of running ``units``, each given
+    with its model file and how its settings are named in messages (``label`` of
+    :func:`~pfhdp_torch.resources.estimate_interaction`), as an
+    :class:`~pfhdp_torch.resources.Estimate`."""
+    from ..resources import Estimate, estimate_interaction, tracker_factor
+
+    est, games = Estimate(), {}
+    for u, cfg, label in units:
+        key = json.dumps([cfg.name, cfg.game], sort_keys=True)
+        if key not in games:
+            games[key] = cfg.build_game()
+        d0 = u.algo == "pfhdp-d0"
+        tracked = u.algo in ("pfhdp", "pfhdp-d0")
+        est.merge(estimate_interaction(
+            games[key], depth_h=0 if d0 else cfg.human.depth,
+            depth_r=0 if d0 else cfg.robot_depth,
+            num_particles=cfg.tracker.num_particles if tracked else 0,
+            episodes=seeds, steps=u.steps,
+            tracker_factor=tracker_factor(cfg.tracker, u.steps) if tracked else 1.0,
+            label=label))
+    return est
+
+
 def estimate_reproduce(names: Iterable[str] | str | None = "all", *,
                        seeds: int | Sequence[int] = 10, smoke: bool = False):
     """Memory (the largest unit) and time (all units) of :func:`reproduce`, as a
     :class:`~pfhdp_torch.resources.Estimate`; settings are named as ``--seeds``."""
-    from ..resources import Estimate, estimate_interaction, tracker_factor
-
     n = seeds if isinstance(seeds, int) else len(list(seeds))
     specs = figures(smoke=smoke)
-    est, seen, games = Estimate(), set(), {}
+    items, seen = [], set()
     for name in _resolve(names):
         for u in specs[name].units:
-            if u in seen:
-                continue
-            seen.add(u)
-            cfg = _unit_config(u)
-            if u.model not in games:
-                games[u.model] = cfg.build_game()
-            d0 = u.algo == "pfhdp-d0"
-            est.merge(estimate_interaction(
-                games[u.model], depth_h=0 if d0 else cfg.human.depth,
-                depth_r=0 if d0 else cfg.robot_depth,
-                num_particles=cfg.tracker.num_particles if u.algo in ("pfhdp", "pfhdp-d0") else 0,
-                episodes=n, steps=u.steps,
-                tracker_factor=tracker_factor(cfg.tracker, u.steps)
-                if u.algo in ("pfhdp", "pfhdp-d0") else 1.0,
-                label={"seeds": "--seeds", "depth": f"depth of {u.model}",
-                       "num_particles": f"num_particles of {u.model}",
-                       "steps": f"steps of Fig. {name}"}))
-    return est
+            if u not in seen:
+                seen.add(u)
+                items.append((u, unit_config(u), {
+                    "seeds": "--seeds", "depth": f"depth of {u.model}",
+                    "num_particles": f"num_particles of {u.model}",
+                    "steps": f"steps of Fig. {name}"}))
+    return estimate_units(items, n)
 
 
 def reproduce(
@@ -404,6 +591,7 @@ def reproduce(
     smoke: bool = False,
     progress: bool = True,
     on_unit_done: Callable[[Unit, Path], None] | None = None,
+    executor=None,
 ) -> dict[str, FigureRun]:
     """Run (or resume) the experiments of the given figures and draw them.
 
@@ -414,84 +602,84 @@ def reproduce(
         smoke: small sizes to check the pipeline (:func:`~.figures.figures`).
         progress: show a progress bar per figure (stderr).
         on_unit_done: called after each unit file is written (tests use it to stop a run).
+        executor: where the units run: :class:`LocalExecutor` (default) or
+            :class:`~.executors.RayExecutor` (not yet entered; this call enters and
+            leaves it). The files are the same bytes either way.
     Returns:
         ``{figure name: FigureRun}``; the claims table is written to ``DIR/claims.md``.
     """
-    from tqdm import tqdm
-
     from .claims import evaluate_claims, write_claims
-    from .plots import draw_figure
 
     order = _resolve(names)
     seed_list = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
     if not seed_list:
         raise ValueError("need at least one seed")
     out = Path(out)
-    _remove_stale_temporaries(out)
+    remove_stale_temporaries(out)
     specs = figures(smoke=smoke)
-    cache = _GameCache()
-    verified: dict[Path, str | None] = {}  # unit file → why it cannot be reused (None: ok)
-
-    def intact(unit: Unit, path: Path, note: bool = True) -> bool:
-        if path not in verified:
-            verified[path] = verify_unit(path, unit, seed_list)
-            if note and verified[path] not in (None, "missing"):
-                print(f"note: unit file {path} cannot be reused: {verified[path]}; "
-                      "recomputing it", file=sys.stderr)
-        return verified[path] is None
-
+    check = UnitVerifier(seed_list)
+    executor = LocalExecutor() if executor is None else executor
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     runs: dict[str, FigureRun] = {}
     try:
-        for name in order:
-            fig = specs[name]
-            t0 = time.perf_counter()
-            paths = [unit_path(out, u, seed_list) for u in fig.units]
-            todo, reused = [], []
-            for u, p in zip(fig.units, paths):
-                if intact(u, p):
-                    reused.append(u)
-                else:
-                    todo.append((u, p))
-            computed = [u for u, _ in todo]
-            total = sum(u.steps for u, _ in todo)
-            # no bars in logs: tqdm shows them only on a terminal when disable is None
-            with tqdm(total=total, desc=f"Fig. {name}", unit="step", file=sys.stderr,
-                      disable=True if (not progress or total == 0) else None, leave=True,
-                      dynamic_ncols=True) as bar:
-                for unit, path in todo:
-                    bar.set_postfix_str(unit.key, refresh=False)
-                    t1 = time.perf_counter()
-                    rows = run_unit(unit, seed_list, cache=cache, progress=bar.update)
-                    seconds = time.perf_counter() - t1
-                    _write_unit(path, _csv_text(rows).encode())
-                    verified[path] = None
-                    atomic_write(path.with_suffix(".time.json"),
-                                  json_bytes({"seconds": round(seconds, 3)}))
-                    if on_unit_done is not None:
-                        on_unit_done(unit, path)
-            data = [load_unit(p, u) for u, p in zip(fig.units, paths)]
-            unit_seconds = {}
-            for u, p in zip(fig.units, paths):
-                tp = p.with_suffix(".time.json")
-                unit_seconds[u.key] = json.loads(tp.read_text())["seconds"] if tp.exists() else None
-            _write_figure(out / name, fig, data, paths, seed_list, smoke, draw_figure)
-            seconds = time.perf_counter() - t0
-            atomic_write(out / name / "timings.json", json_bytes(
-                {"units": unit_seconds, "this_run_seconds": round(seconds, 3),
-                 "computed_this_run": [u.key for u in computed]}))
-            runs[name] = FigureRun(fig, out / name, data, computed, reused, seconds,
-                                   unit_seconds)
+        with executor:
+            for name in order:
+                runs[name] = _reproduce_figure(specs[name], out, seed_list, smoke, check,
+                                               executor, progress, on_unit_done)
         available = {}
         for n in FIGURE_NAMES:
             paths = [unit_path(out, u, seed_list) for u in specs[n].units]
-            if all(intact(u, p, note=False) for u, p in zip(specs[n].units, paths)):
+            if all(check.intact(u, p, note=False) for u, p in zip(specs[n].units, paths)):
                 available[n] = [load_unit(p, u) for u, p in zip(specs[n].units, paths)]
         write_claims(out, evaluate_claims(available, specs))
     finally:
         torch.set_num_threads(threads)
     return runs
+
+
+def progress_bar(total: int, desc: str, enabled: bool):
+    """A tqdm bar on stderr, shown only on a terminal (no bars in logs)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr,
+                disable=True if (not enabled or total == 0) else None, leave=True,
+                dynamic_ncols=True)
+
+
+def _reproduce_figure(fig: Figure, out: Path, seeds: list[int], smoke: bool,
+                      check: UnitVerifier, executor, progress: bool, on_unit_done) -> FigureRun:
+    """Compute the missing units of one figure, then write its files."""
+    from .plots import draw_figure
+
+    t0 = time.perf_counter()
+    paths = [unit_path(out, u, seeds) for u in fig.units]
+    todo = [UnitJob(u, unit_config(u), p) for u, p in zip(fig.units, paths)
+            if not check.intact(u, p)]
+    reused = [u for u, p in zip(fig.units, paths) if check.known[p] is None]
+    with progress_bar(sum(j.unit.steps for j in todo), f"Fig. {fig.name}", progress) as bar:
+        run_units(todo, seeds, executor=executor, progress=bar.update,
+                  on_unit_done=on_unit_done)
+    for job in todo:
+        check.known[job.path] = None
+    data = [load_unit(p, u) for u, p in zip(fig.units, paths)]
+    unit_seconds = dict(zip([u.key for u in fig.units], recorded_seconds(paths)))
+    _write_figure(out / fig.name, fig, data, paths, seeds, smoke, draw_figure)
+    seconds = time.perf_counter() - t0
+    computed = [j.unit for j in todo]
+    atomic_write(out / fig.name / "timings.json", json_bytes(
+        {"units": unit_seconds, "this_run_seconds": round(seconds, 3),
+         "computed_this_run": [u.key for u in computed], **executor.describe()}))
+    return FigureRun(fig, out / fig.name, data, computed, reused, seconds, unit_seconds)
+
+
+def recorded_seconds(paths: Sequence[Path]) -> list[float | None]:
+    """Recorded compute time of each unit file (also of reused ones, from their first run)."""
+    out = []
+    for p in paths:
+        tp = p.with_suffix(".time.json")
+        out.append(json.loads(tp.read_text())["seconds"] if tp.exists() else None)
+    return out
 
 
 def _write_figure(folder: Path, fig: Figure, data: list[UnitData], paths: list[Path],
@@ -500,7 +688,7 @@ def _write_figure(folder: Path, fig: Figure, data: list[UnitData], paths: list[P
     texts = [p.read_bytes() for p in paths]
     header, _, _ = texts[0].partition(b"\n")
     body = b"".join(t.partition(b"\n")[2] for t in texts)
-    cfgs = {u.model: _unit_config(u) for u in fig.units}
+    cfgs = {u.model: unit_config(u) for u in fig.units}
     manifest = {
         "figure": fig.name,
         "caption": fig.caption,
@@ -522,14 +710,14 @@ def _write_figure(folder: Path, fig: Figure, data: list[UnitData], paths: list[P
              "algo_settings": _baseline_settings(u.algo)}
             for u, d, p, t in zip(fig.units, data, paths, texts)],
         "model_files": {m: c.to_toml() for m, c in cfgs.items()},
-        "versions": _versions(),
-        "git": _git_state(),
+        "versions": package_versions(),
+        "git": git_state(),
         "torch_num_threads": 1,
     }
     buf = io.BytesIO()
     draw_figure(fig, data, buf)
     contents = {"metrics.csv": header + b"\n" + body,
-                "summary.json": json_bytes([_summarize(d) for d in data]),
+                "summary.json": json_bytes([summarize_unit(d) for d in data]),
                 "manifest.json": json_bytes(manifest), "figure.png": buf.getvalue()}
     # the four files of a figure are replaced together (write_outputs), never a mix
     write_outputs(folder, {name: (lambda p, b=b: p.write_bytes(b))
