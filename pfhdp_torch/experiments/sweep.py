@@ -422,8 +422,16 @@ def sweep(spec: SweepSpec | str | Path, *, out: str | Path, executor=None,
             describe = executor.describe()
             with progress_bar(sum(j.unit.steps for j in todo), f"sweep {spec.name}",
                               progress) as bar:
+                finished = []
+
+                def done(unit, path):
+                    finished.append(unit)
+                    bar.set_postfix_str(f"{len(finished)}/{len(todo)} units")
+                    if on_unit_done is not None:
+                        on_unit_done(unit, path)
+
                 run_units(todo, seeds, executor=executor, progress=bar.update,
-                          on_unit_done=on_unit_done)
+                          on_unit_done=done)
         data = [load_unit(p, c.unit) for c, p in zip(spec.cells, paths)]
         files = _write_results(out, spec, data, paths)
     finally:
@@ -564,8 +572,9 @@ def _draw_summary(spec: SweepSpec, data: list[UnitData], records: list[dict], pa
     plt.close(fig)
 
 
-def print_summary(run: SweepRun, file=sys.stdout) -> None:
+def print_summary(run: SweepRun, file=None) -> None:
     """One line per unit: its grid values and plateau b_R(θ̂), mean ± s.e."""
+    file = sys.stdout if file is None else file
     for c, d in zip(run.spec.cells, run.data):
         s = summarize_unit(d)["plateau_belief_true"]
         ms = "n/a" if s["mean"] is None else f"{s['mean']:.3f} ± {s['se']:.3f}"
