@@ -113,6 +113,8 @@ class RayExecutor:
 
     def __enter__(self) -> RayExecutor:
         ray = self._ray = _import_ray()
+        if self.address is not None:
+            _check_reachable(self.address)
         if ray.is_initialized():
             return self
         kw = {"include_dashboard": False, "logging_level": logging.WARNING,
@@ -121,7 +123,6 @@ class RayExecutor:
             n = self.workers or len(os.sched_getaffinity(0))
             kw.update(address="local", num_cpus=n)
         else:
-            _check_reachable(self.address)
             kw.update(address=self.address)
         try:
             ray.init(**kw)
@@ -174,8 +175,8 @@ class RayExecutor:
                         progress(job.unit.steps)
                     yield job, res
         finally:  # Ctrl-C, or the caller stopped: nothing keeps running behind our back
-            for ref in pending:
-                ray.cancel(ref, force=True)
+            for ref in pending:  # queued tasks are dropped, running ones interrupted
+                ray.cancel(ref)
 
 
 def make_executor(name: str = "local", *, address: str | None = None,

@@ -1,0 +1,151 @@
+"""The Ray executor against a real local Ray runtime (one for the whole module, 2 CPUs):
+a 2-worker sweep and reproduction give the same bytes as the local executor, a stopped
+sweep resumes without redoing finished units, a unit that raises in a task is reported
+while the others are kept, and an unreachable cluster is an error at once, not a hang."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from pathlib import Path
+
+import pytest
+
+if os.environ.get("CI"):
+    import ray  # CI installs the [ray] extra (make): a missing Ray is a failure there
+else:
+    ray = pytest.importorskip("ray", reason="the [ray] extra is not installed")
+
+from pfhdp_torch.cli import main
+from pfhdp_torch.experiments import Unit, reproduce, runner
+from pfhdp_torch.experiments.executors import ExecutorError, RayExecutor
+from pfhdp_torch.experiments.sweep import load_sweep, sweep
+
+TIMING = ("timings.json", ".time.json")
+SPEC = """\
+name = "tiny-ray"
+seeds = 2
+steps = 6
+[grid]
+model = ["chefworld-4x3"]
+algo = ["pfhdp", "oracle"]
+"human.beta" = [1.0, 5.0]
+tracker.num_particles = [7]
+[resources]
+num_cpus = 1
+"""
+
+
+def _result_files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and not p.name.endswith(TIMING)}
+
+
+def _same(a: Path, b: Path) -> None:
+    fa, fb = _result_files(a), _result_files(b)
+    assert fa.keys() == fb.keys()
+    for k in fa:
+        assert fa[k] == fb[k], k
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_runtime():
+    """One local Ray runtime with 2 CPUs for every test here (start-up takes seconds)."""
+    import logging
+
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+             logging_level=logging.WARNING)
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def spec_and_local(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ray-spec")
+    (d / "spec.toml").write_text(SPEC)
+    spec = load_sweep(d / "spec.toml")
+    local = sweep(spec, out=d / "local", progress=False)
+    return spec, local
+
+
+def test_two_worker_sweep_is_byte_identical_to_local(spec_and_local, tmp_path):
+    spec, local = spec_and_local
+    run = sweep(spec, out=tmp_path / "ray", executor=RayExecutor(resources=spec.resources),
+                progress=False)
+    assert len(run.computed) == 4
+    _same(local.folder, tmp_path / "ray")
+    import json
+
+    timings = json.loads((tmp_path / "ray" / "timings.json").read_text())
+    assert timings["executor"] == "ray" and timings["cluster_cpus"] == 2.0
+    assert ray.is_initialized()  # a runtime it did not start is left running
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_stopped_ray_sweep_resumes_without_redoing_units(spec_and_local, tmp_path):
+    spec, local = spec_and_local
+    out = tmp_path / "ray"
+    done: list[Path] = []
+
+    def stop_after_two(unit, path):
+        done.append(path)
+        if len(done) == 2:
+            raise _Stop  # the driver stops; queued and running tasks are cancelled
+
+    with pytest.raises(_Stop):
+        sweep(spec, out=out, executor=RayExecutor(), progress=False,
+              on_unit_done=stop_after_two)
+    assert not (out / "summary.csv").exists()
+    stamps = {p: (p.stat().st_mtime_ns, p.stat().st_ino) for p in done}
+    written = sorted(p.name for p in (out / "units").glob("*.csv"))
+    assert len(written) == 2
+    run = sweep(spec, out=out, executor=RayExecutor(), progress=False)
+    assert len(run.reused) == 2 and len(run.computed) == 2
+    assert {runner.unit_path(out, u, [0, 1]) for u in run.reused} == set(done)
+    for p, stamp in stamps.items():  # not recomputed, not rewritten
+        assert (p.stat().st_mtime_ns, p.stat().st_ino) == stamp
+    _same(local.folder, out)
+
+
+def test_a_unit_that_raises_in_its_task_keeps_the_others(tmp_path):
+    good = Unit("chefworld-4x3", "oracle", 4)
+    cfg = runner.unit_config(good)
+    bad_cfg = runner.unit_config(good)
+    bad_cfg.game = {**bad_cfg.game, "num_recipes": 0}  # the game cannot be built
+    bad = Unit("chefworld-4x3", "oracle", 5)
+    jobs = [runner.UnitJob(bad, bad_cfg, runner.unit_path(tmp_path, bad, [0])),
+            runner.UnitJob(good, cfg, runner.unit_path(tmp_path, good, [0]))]
+    with RayExecutor() as ex, pytest.raises(runner.UnitsFailed) as exc:
+        runner.run_units(jobs, [0], executor=ex)
+    msg = str(exc.value)
+    assert msg.startswith("1 of 2 units failed") and bad.key in msg, msg
+    assert "num_recipes" in msg  # the worker's own error, not Ray's wrapper
+    assert runner.verify_unit(jobs[1].path, good, [0]) is None
+    assert not jobs[0].path.exists()
+
+
+def test_reproduce_on_ray_is_byte_identical_to_local(tmp_path, capsys):
+    reproduce(["4b"], out=tmp_path / "local", seeds=2, smoke=True, progress=False)
+    assert main(["reproduce", "--figure", "4b", "--smoke", "--out", str(tmp_path / "ray"),
+                 "--no-progress", "--executor", "ray"]) == 0
+    assert "Fig. 4b: 4 units run, 0 reused" in capsys.readouterr().out
+    _same(tmp_path / "local", tmp_path / "ray")
+
+
+def test_unreachable_cluster_is_an_error_at_once(tmp_path, capsys):
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    (tmp_path / "spec.toml").write_text(SPEC)
+    t0 = time.perf_counter()
+    assert main(["sweep", str(tmp_path / "spec.toml"), "--out", str(tmp_path / "o"),
+                 "--executor", "ray", "--address", f"127.0.0.1:{port}"]) == 2
+    assert time.perf_counter() - t0 < 30
+    err = capsys.readouterr().err
+    assert f"--address '127.0.0.1:{port}': cannot reach a Ray cluster there" in err
+    with pytest.raises(ExecutorError, match="expected HOST:PORT"):
+        RayExecutor(address="nonsense").__enter__()
