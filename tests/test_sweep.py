@@ -74,6 +74,12 @@ def test_shipped_example_spec_is_valid():
     estimate_sweep(spec)  # sizes the run without error
 
 
+def test_docs_show_the_shipped_example():
+    doc = (REPO / "docs" / "sweeps.md").read_text()
+    block = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    assert block == (REPO / "sweeps" / "example.toml").read_text()
+
+
 def test_grid_is_the_product_in_file_order(tmp_path):
     spec = load_sweep(_write(tmp_path))
     got = [(c.values["algo"], c.values["human.beta"], c.values["tracker.num_particles"])
@@ -84,6 +90,20 @@ def test_grid_is_the_product_in_file_order(tmp_path):
                           overrides=(("human.beta", 5.0), ("tracker.num_particles", 30)))
     assert c.cfg.human.beta == 5.0 and c.cfg.tracker.num_particles == 30
     assert c.cfg.human.depth == 1  # untouched keys keep the model file's values
+
+
+def test_unit_files_of_overrides(tmp_path):
+    plain = Unit("chefworld-4x3", "pfhdp", 12)
+    assert "overrides" not in runner.unit_spec(plain, [0])["unit"]  # reproduce's hashes stay
+    same_beta = Unit("chefworld-4x3", "pfhdp", 12, overrides=(("human.beta", 1.0),))
+    other = Unit("chefworld-4x3", "pfhdp", 12, overrides=(("human.beta", 2.0),))
+    paths = {runner.unit_path(tmp_path, u, [0]) for u in (plain, same_beta, other)}
+    assert len(paths) == 3
+    assert runner.unit_config(other).human.beta == 2.0
+    many = Unit("chefworld-4x3", "pfhdp", 12, overrides=tuple(
+        (f"tracker.key_{i}", "x" * 20) for i in range(10)))
+    assert many.key.endswith("__overrides") and len(many.key) < 200
+    assert "/" not in Unit("m", "pfhdp", 3, overrides=(("game.layout", "a/b"),)).key
 
 
 def test_seeds_list_default_steps_and_model_file_relative_to_the_spec(tmp_path):

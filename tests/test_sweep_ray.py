@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 import time
 from pathlib import Path
 
@@ -22,24 +23,12 @@ from pfhdp_torch.experiments import Unit, reproduce, runner
 from pfhdp_torch.experiments.executors import ExecutorError, RayExecutor
 from pfhdp_torch.experiments.sweep import load_sweep, sweep
 
-TIMING = ("timings.json", ".time.json")
-SPEC = """\
-name = "tiny-ray"
-seeds = 2
-steps = 6
-[grid]
-model = ["chefworld-4x3"]
-algo = ["pfhdp", "oracle"]
-"human.beta" = [1.0, 5.0]
-tracker.num_particles = [7]
-[resources]
-num_cpus = 1
-"""
+sys.path.insert(0, str(Path(__file__).parent))
+from test_sweep import SPEC, _result_files  # noqa: E402
 
-
-def _result_files(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and not p.name.endswith(TIMING)}
+# the spec of tests/test_sweep.py with 4 units (N_b = 7 only), one CPU per task
+SPEC = SPEC.replace("tracker.num_particles = [7, 30]", "tracker.num_particles = [7]") \
+    .replace('name = "tiny"', 'name = "tiny-ray"') + "[resources]\nnum_cpus = 1\n"
 
 
 def _same(a: Path, b: Path) -> None:
@@ -123,7 +112,10 @@ def test_a_unit_that_raises_in_its_task_keeps_the_others(tmp_path):
         runner.run_units(jobs, [0], executor=ex)
     msg = str(exc.value)
     assert msg.startswith("1 of 2 units failed") and bad.key in msg, msg
-    assert "num_recipes" in msg  # the worker's own error, not Ray's wrapper
+    assert "num_recipes" in msg
+    from pfhdp_torch.errors import ModelFileError
+
+    assert type(exc.value.failures[0][1]) is ModelFileError  # the worker's own error
     assert runner.verify_unit(jobs[1].path, good, [0]) is None
     assert not jobs[0].path.exists()
 
@@ -149,3 +141,48 @@ def test_unreachable_cluster_is_an_error_at_once(tmp_path, capsys):
     assert f"--address '127.0.0.1:{port}': cannot reach a Ray cluster there" in err
     with pytest.raises(ExecutorError, match="expected HOST:PORT"):
         RayExecutor(address="nonsense").__enter__()
+
+
+def test_bench_sweep_smoke(capsys):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_sweep
+
+    assert bench_sweep.main(["--smoke"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("same files") == 3 and "ray, 2 workers" in out
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_ray_sweep_keeps_finished_units(tmp_path):
+    """A second Ray runtime, in a child process on a terminal (slow: its own start-up)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_hardening import _interrupted, _one_line
+
+    (tmp_path / "spec.toml").write_text(SPEC.replace("steps = 6", "steps = 400"))
+    rc, text = _interrupted(["sweep", "spec.toml", "--out", "o", "--executor", "ray",
+                             "--workers", "2"], tmp_path, b"1/4 units")
+    assert rc == 130
+    _one_line(text)
+    out = tmp_path / "o"
+    spec = load_sweep(tmp_path / "spec.toml")
+    states = [runner.verify_unit(runner.unit_path(out, c.unit, [0, 1]), c.unit, [0, 1])
+              for c in spec.cells]
+    assert set(states) <= {None, "missing"} and 1 <= states.count(None) < 4
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_each_task_runs_torch_on_one_thread(tmp_path):
+    """Ray gives a task of 2 CPUs OMP_NUM_THREADS = 2; the unit still runs on one thread."""
+    u = Unit("chefworld-4x3", "oracle", 3)
+    job = runner.UnitJob(u, runner.unit_config(u), runner.unit_path(tmp_path, u, [0]))
+    with RayExecutor(resources={"num_cpus": 2}) as ex:
+        ((_, res),) = list(ex.map_units([job], [0]))
+    assert res.threads == 1
+
+    @ray.remote(num_cpus=2)
+    def threads_of_a_plain_task():
+        import torch
+
+        return torch.get_num_threads()
+
+    assert ray.get(threads_of_a_plain_task.remote()) == 2  # what the unit had to undo

@@ -25,7 +25,12 @@ from .._argtypes import positive_int as _positive_int
 __all__ = ["add_parser", "run", "run_sweep"]
 
 
-def _add_executor_options(p: argparse.ArgumentParser) -> None:
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """``--out``, ``--no-progress``, ``--force`` and where the units run."""
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.add_argument("--force", action="store_true",
+                   help="run even when the estimated memory or time is above the limit")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="where the units run: here, one at a time (default), or as Ray "
                         "tasks (needs pip install 'pfhdp-torch[ray]')")
@@ -66,11 +71,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="number of seeds 0 … N−1 (default 10, or 2 with --smoke)")
     p.add_argument("--smoke", action="store_true",
                    help="tiny sizes (2 seeds, a few steps, two scales) to check the pipeline")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    p.add_argument("--force", action="store_true",
-                   help="run even when the estimated memory or time is above the limit")
-    _add_executor_options(p)
+    _add_run_options(p)
     p.set_defaults(func=run)
 
     s = subparsers.add_parser(
@@ -78,11 +79,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description="Run (or resume) every unit of a sweep spec (docs/sweeps.md) and write "
                     "steps.csv, summary.csv, summary.png and manifest.json under --out.")
     s.add_argument("spec", help="the sweep spec (.toml)")
-    s.add_argument("--out", required=True, help="output directory")
-    s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    s.add_argument("--force", action="store_true",
-                   help="run even when the estimated memory or time is above the limit")
-    _add_executor_options(s)
+    _add_run_options(s)
     s.set_defaults(func=run_sweep)
     return p
 

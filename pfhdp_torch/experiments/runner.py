@@ -309,10 +309,13 @@ class UnitJob:
 
 @dataclass(frozen=True)
 class UnitResult:
-    """What a task returns: the unit file's bytes and its compute time (wall, seconds)."""
+    """What a task returns: the unit file's bytes, its compute time (wall and CPU time of
+    its thread, seconds) and the torch thread count it ran with."""
 
     data: bytes
     seconds: float
+    cpu_seconds: float = 0.0
+    threads: int = 1
 
 
 def compute_unit(unit: Unit, cfg: ModelConfig, seeds: Sequence[int], *, cache=None,
@@ -321,9 +324,10 @@ def compute_unit(unit: Unit, cfg: ModelConfig, seeds: Sequence[int], *, cache=No
     threads = torch.get_num_threads()
     configure_threads(1)  # byte-identical results, and workers do not oversubscribe cores
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         rows = run_unit(unit, seeds, cache=cache, progress=progress, cfg=cfg)
-        return UnitResult(unit_csv(rows), round(time.perf_counter() - t0, 3))
+        return UnitResult(unit_csv(rows), round(time.perf_counter() - t0, 3),
+                          round(time.thread_time() - c0, 3), torch.get_num_threads())
     finally:
         torch.set_num_threads(threads)
 
@@ -361,14 +365,14 @@ class LocalExecutor:
                 yield job, res
 
 
-
 class UnitsFailed(PFHDPError, RuntimeError):
     """Some units raised; the others were finished and written (a new run with the same
     arguments computes only the failed ones)."""
 
-    def __init__(self, failures: Sequence[tuple[Unit, BaseException]], total: int):
+    def __init__(self, failures: Sequence[tuple[UnitJob, BaseException]], total: int):
         self.failures = list(failures)
-        lines = "; ".join(f"unit {u.key}: {type(e).__name__}: {e}" for u, e in self.failures)
+        lines = "; ".join(f"unit {j.path.stem}: {type(e).__name__}: {e}"
+                          for j, e in self.failures)
         super().__init__(f"{len(self.failures)} of {total} units failed (the finished ones "
                          f"are kept; run again to retry the failed ones): {lines}")
 
@@ -403,10 +407,12 @@ def run_units(jobs: Sequence[UnitJob], seeds: Sequence[int], *, executor,
     written, failures = [], []
     for job, res in executor.map_units(jobs, seeds, progress=progress):
         if isinstance(res, Exception):
-            failures.append((job.unit, res))
+            failures.append((job, res))
             continue
         _write_unit(job.path, res.data)
-        atomic_write(job.path.with_suffix(".time.json"), json_bytes({"seconds": res.seconds}))
+        atomic_write(job.path.with_suffix(".time.json"),
+                     json_bytes({"seconds": res.seconds, "cpu_seconds": res.cpu_seconds,
+                                 "torch_threads": res.threads}))
         written.append(job.unit)
         if on_unit_done is not None:
             on_unit_done(job.unit, job.path)
@@ -673,12 +679,13 @@ def _reproduce_figure(fig: Figure, out: Path, seeds: list[int], smoke: bool,
     return FigureRun(fig, out / fig.name, data, computed, reused, seconds, unit_seconds)
 
 
-def recorded_seconds(paths: Sequence[Path]) -> list[float | None]:
-    """Recorded compute time of each unit file (also of reused ones, from their first run)."""
+def recorded_seconds(paths: Sequence[Path], key: str = "seconds") -> list[float | None]:
+    """Recorded compute time of each unit file (also of reused ones, from their first run):
+    ``key`` ``"seconds"`` (wall) or ``"cpu_seconds"`` (CPU time of the unit's thread)."""
     out = []
     for p in paths:
         tp = p.with_suffix(".time.json")
-        out.append(json.loads(tp.read_text())["seconds"] if tp.exists() else None)
+        out.append(json.loads(tp.read_text()).get(key) if tp.exists() else None)
     return out
 
 

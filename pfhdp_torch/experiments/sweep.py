@@ -418,8 +418,10 @@ def sweep(spec: SweepSpec | str | Path, *, out: str | Path, executor=None,
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
+        t_start = time.perf_counter()
         with executor:
-            describe = executor.describe()
+            describe = {**executor.describe(),
+                        "executor_start_seconds": round(time.perf_counter() - t_start, 3)}
             with progress_bar(sum(j.unit.steps for j in todo), f"sweep {spec.name}",
                               progress) as bar:
                 finished = []
@@ -440,6 +442,7 @@ def sweep(spec: SweepSpec | str | Path, *, out: str | Path, executor=None,
     computed = [j.unit for j in todo]
     atomic_write(out / "timings.json", json_bytes(
         {"units": dict(zip([p.stem for p in paths], recorded_seconds(paths))),
+         "units_cpu": dict(zip([p.stem for p in paths], recorded_seconds(paths, "cpu_seconds"))),
          "this_run_seconds": round(seconds, 3),
          "computed_this_run": [j.path.stem for j in todo], **describe}))
     return SweepRun(spec, out, data, computed, reused, seconds, files)
