@@ -250,7 +250,7 @@ def _axes(grid, fail) -> dict:
         for v in values:
             if isinstance(v, (dict, list)):
                 fail(f"[grid] {key!r}: values must be numbers, strings or booleans, got {v!r}")
-            if any(v == s and type(v) is type(s) for s in seen):
+            if v in seen:  # 1 and 1.0 are the same value of a model-file key
                 fail(f"[grid] {key!r}: {v!r} is listed more than once")
             seen.append(v)
     _check_names(axes, fail)
