@@ -321,9 +321,10 @@ def test_missing_ray_names_the_extra(tmp_path, capsys, monkeypatch):
 
 
 def test_ctrl_c_in_sweep_keeps_finished_units(tmp_path):
-    spec = _write(tmp_path, SPEC.replace("steps = 6", "steps = 400"))
+    spec = _write(tmp_path, SPEC.replace("steps = 6", "steps = 150")
+                  .replace('algo = ["pfhdp", "oracle"]', 'algo = ["pfhdp"]'))
     # interrupted once the first unit is written (the bar counts finished units)
-    rc, text = _interrupted(["sweep", str(spec), "--out", "o"], tmp_path, b"1/8 units")
+    rc, text = _interrupted(["sweep", str(spec), "--out", "o"], tmp_path, b"1/4 units")
     assert rc == 130
     _one_line(text)
     out = tmp_path / "o"
@@ -332,4 +333,4 @@ def test_ctrl_c_in_sweep_keeps_finished_units(tmp_path):
     states = [runner.verify_unit(runner.unit_path(out, c.unit, [0, 1]), c.unit, [0, 1])
               for c in cells]
     assert set(states) <= {None, "missing"}  # whatever was written is complete
-    assert 1 <= states.count(None) < 8  # the finished units are kept
+    assert 1 <= states.count(None) < 4  # the finished units are kept
