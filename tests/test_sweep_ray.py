@@ -186,3 +186,20 @@ def test_each_task_runs_torch_on_one_thread(tmp_path):
         return torch.get_num_threads()
 
     assert ray.get(threads_of_a_plain_task.remote()) == 2  # what the unit had to undo
+
+
+@pytest.mark.slow
+def test_sweep_on_an_existing_cluster_by_address(tmp_path, spec_and_local):
+    """`--address` joins a running Ray runtime (this module's, from another process) as a
+    second driver, and the files are those of the local executor (slow: the second driver
+    starts workers of its own)."""
+    import subprocess
+
+    spec, local = spec_and_local
+    address = ray.get_runtime_context().gcs_address
+    r = subprocess.run([sys.executable, "-m", "pfhdp_torch.cli", "sweep", str(spec.path),
+                        "--out", str(tmp_path / "o"), "--no-progress", "--executor", "ray",
+                        "--address", address], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "4 units run, 0 reused" in r.stdout
+    _same(local.folder, tmp_path / "o")
