@@ -143,6 +143,13 @@ def test_unreachable_cluster_is_an_error_at_once(tmp_path, capsys):
         RayExecutor(address="nonsense").__enter__()
 
 
+def test_a_task_no_node_can_hold_is_refused_not_queued_forever(tmp_path):
+    with pytest.raises(ExecutorError, match=r"num_cpus = 3 .* no node of the Ray cluster "
+                                            r"has more than 2"):
+        RayExecutor(resources={"num_cpus": 3}).__enter__()
+    assert ray.is_initialized()  # the runtime it did not start is left as it was
+
+
 def test_bench_sweep_smoke(capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import bench_sweep

@@ -115,8 +115,16 @@ class RayExecutor:
         ray = self._ray = _import_ray()
         if self.address is not None:
             _check_reachable(self.address)
-        if ray.is_initialized():
-            return self
+        if not ray.is_initialized():
+            self._start(ray)
+        try:
+            self._check_feasible(ray)
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def _start(self, ray) -> None:
         kw = {"include_dashboard": False, "logging_level": logging.WARNING,
               "log_to_driver": False}
         if self.address is None:
@@ -132,7 +140,19 @@ class RayExecutor:
             raise ExecutorError(f"could not start or join {where}: "
                                 f"{type(exc).__name__}: {exc}") from exc
         self._started = True
-        return self
+
+    def _check_feasible(self, ray) -> None:
+        """A task that no node can hold would wait forever: refuse it now."""
+        names = {"num_cpus": "CPU", "num_gpus": "GPU", "memory": "memory"}
+        nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+        for key, want in self.resources.items():
+            have = max((n.get(names[key], 0) for n in nodes), default=0)
+            if want > have:
+                unit = " bytes" if key == "memory" else ""
+                raise ExecutorError(
+                    f"each unit asks for {key} = {want:g}{unit} ([resources] of the sweep "
+                    f"spec or --task-cpus), but no node of the Ray cluster has more than "
+                    f"{have:g}{unit}; it would never start (--workers sizes a local runtime)")
 
     def __exit__(self, *exc) -> None:
         if self._started:
