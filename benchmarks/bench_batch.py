@@ -4,8 +4,8 @@ For each game and each batch size E (1 / 10 / 100 / 1000 episodes by default) it
 ``simulate(agents, steps=T, seeds=range(E))`` after a short warm-up and prints the cost
 per episode-step (time / (E · T)) in milliseconds, wall clock and CPU time
 (``time.thread_time``, steadier on a shared machine), and each as a ratio to the
-1-episode cost. The interaction loop alone is timed (``run_interaction`` minus the final
-Eq. 18 policy, which is timed and printed separately, once per run). With the
+1-episode cost. The interaction loop alone is timed (``run_interaction`` up to the end of
+its last step; the final Eq. 18 policy is timed and printed separately, once per run). With the
 resample-move tracker a move follows every 10th weighing, so T is a multiple of 10 and the
 time includes the moves' replays; ``--split`` also times the loop with the moves switched
 off, so that the replays' share is printed too.
@@ -59,10 +59,18 @@ def measure(game: str, episodes: int, steps: int, rejuvenation: str | None,
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # after imports and set-up
 
     def loop(n_steps, tracker=ag.tracker):
+        # the clocks at the end of the last step (the progress callback), so that the final
+        # policy that run_interaction computes after the loop is not counted
+        last = []
+
+        def tick(_):
+            last[:] = [time.perf_counter(), time.thread_time()]
+
         w0, c0 = time.perf_counter(), time.thread_time()
         res = run_interaction(human=ag.human, robot=ag.robot, tracker=tracker, steps=n_steps,
-                              seeds=seeds, human_knows_belief=ag.human_knows_belief)
-        return time.perf_counter() - w0, time.thread_time() - c0, res
+                              seeds=seeds, human_knows_belief=ag.human_knows_belief,
+                              progress=tick)
+        return last[0] - w0, last[1] - c0, res
 
     loop(2)  # warm-up: leaf tables, allocator
     # the final policy is timed on its own (it runs once per run, not once per step)
@@ -71,13 +79,11 @@ def measure(game: str, episodes: int, steps: int, rejuvenation: str | None,
         w0, c0 = time.perf_counter(), time.thread_time()
         final_policy(ag.robot, res.belief_r[:, -1])
         pol_wall, pol_cpu = time.perf_counter() - w0, time.thread_time() - c0
-    wall -= pol_wall
-    cpu -= pol_cpu
     out = {
         "game": game, "episodes": episodes, "steps": steps, "threads": threads,
         "rejuvenation": cfg.tracker.rejuvenation, "robot_model": cfg.human.robot_model,
         "wall_ms": 1e3 * wall / (episodes * steps), "cpu_ms": 1e3 * cpu / (episodes * steps),
-        "policy_wall_ms": 1e3 * pol_wall / episodes,
+        "policy_wall_ms": 1e3 * pol_wall / episodes, "policy_cpu_ms": 1e3 * pol_cpu / episodes,
         "peak_mib": max(0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024,
         "base_mib": rss0 / 1024,
     }
@@ -86,8 +92,8 @@ def measure(game: str, episodes: int, steps: int, rejuvenation: str | None,
         ag.tracker.move = None
         w2, c2, _ = loop(steps)
         ag.tracker.move = move
-        out["nomove_wall_ms"] = 1e3 * (w2 - pol_wall) / (episodes * steps)
-        out["nomove_cpu_ms"] = 1e3 * (c2 - pol_cpu) / (episodes * steps)
+        out["nomove_wall_ms"] = 1e3 * w2 / (episodes * steps)
+        out["nomove_cpu_ms"] = 1e3 * c2 / (episodes * steps)
     return out
 
 
@@ -156,9 +162,10 @@ def _print_row(rows, row) -> None:
         extra = f"  no-move {row['nomove_wall_ms']:.3f}/{row['nomove_cpu_ms']:.3f}"
     if rows.index(row) == 0 or rows[rows.index(row) - 1]["game"] != row["game"]:
         print(f"{row['game']} (tracker {row['rejuvenation']}, robot model "
-              f"{row['robot_model']}); ms per episode-step wall/cpu, ratio to E = 1 wall/cpu")
+              f"{row['robot_model']}); ms per episode-step wall/cpu, ratio to E = 1 wall/cpu; "
+              f"final policy: cpu ms per episode")
     print(f"  E={row['episodes']:5d} T={row['steps']:3d}  {row['wall_ms']:8.3f} "
-          f"{row['cpu_ms']:8.3f}  ratio {ratio}  policy {row['policy_wall_ms']:.2f} ms/ep  "
+          f"{row['cpu_ms']:8.3f}  ratio {ratio}  policy {row['policy_cpu_ms']:.2f} ms/ep  "
           f"peak {row['peak_mib']:7.1f} MiB{extra}", flush=True)
 
 
