@@ -10,37 +10,69 @@ The pieces compose as torch/Pyro modules:
 - :func:`run_interaction` — Algorithm 1 over a batch of seeded episodes.
 """
 
-from .baselines import build_ecirl, build_ecirl_r, build_odec_airl
-from .config import ModelConfig, load_model
-from .envs import CIRLParallelEnv, make_chefworld, make_game, make_gridworld, make_maze
-from .errors import (
-    FitError,
-    GameValidationError,
-    ModelFileError,
-    PFHDPError,
-    PlanningError,
-    RationalityUnidentifiedWarning,
-    TraceFileError,
-    TrackerFailed,
-)
-from .experiments import reproduce
-from .game import CIRLGame
-from .human import BoltzmannHuman
-from .inference import (
-    DifferentiableSMCFilter,
-    DifferentiableTracker,
-    FitResult,
-    TraceSet,
-    fit_beta,
-    read_traces,
-    trace_log_likelihood,
-    write_traces,
-)
-from .interaction import InteractionResult, final_policy, run_interaction
-from .planning import BeliefQ, BeliefSpacePlanner, value_iteration
-from .robot import BayesianRobot
-from .simulate import build_agents, simulate
-from .tracker import BatchedSMCFilter, BeliefTracker, TrackerGuide, TrackerModel
+import importlib as _importlib
+import sys as _sys
+import types as _types
+
+#: where each public name lives; imported on first use (PEP 562), so ``import
+#: pfhdp_torch`` (and the ``pfhdp`` command's start-up) costs only what a path needs —
+#: Pyro, PettingZoo and the baselines load when something reaches for them
+_LAZY = {
+    "build_ecirl": "baselines", "build_ecirl_r": "baselines", "build_odec_airl": "baselines",
+    "ModelConfig": "config", "load_model": "config",
+    "CIRLParallelEnv": "envs", "make_chefworld": "envs", "make_game": "envs",
+    "make_gridworld": "envs", "make_maze": "envs",
+    "FitError": "errors", "GameValidationError": "errors", "ModelFileError": "errors",
+    "PFHDPError": "errors", "PlanningError": "errors",
+    "RationalityUnidentifiedWarning": "errors", "TraceFileError": "errors",
+    "TrackerFailed": "errors",
+    "reproduce": "experiments",
+    "CIRLGame": "game",
+    "BoltzmannHuman": "human",
+    "DifferentiableSMCFilter": "inference", "DifferentiableTracker": "inference",
+    "FitResult": "inference", "TraceSet": "inference", "fit_beta": "inference",
+    "read_traces": "inference", "trace_log_likelihood": "inference",
+    "write_traces": "inference",
+    "InteractionResult": "interaction", "final_policy": "interaction",
+    "run_interaction": "interaction",
+    "BeliefQ": "planning", "BeliefSpacePlanner": "planning", "value_iteration": "planning",
+    "BayesianRobot": "robot",
+    "build_agents": "simulate", "simulate": "simulate",
+    "BatchedSMCFilter": "tracker", "BeliefTracker": "tracker", "TrackerGuide": "tracker",
+    "TrackerModel": "tracker",
+}
+
+
+def __getattr__(name: str):
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f".{mod}", __name__), name)
+    if name != "simulate":  # the function shares its name with its module (see below)
+        globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *_LAZY})
+
+
+class _Package(_types.ModuleType):
+    """``pfhdp_torch.simulate`` is the function :func:`~pfhdp_torch.simulate.simulate`
+    even after the submodule of that name is imported (the import system then sets the
+    package attribute to the module; this keeps the function, as an eager import did)."""
+
+    @property
+    def simulate(self):
+        return _importlib.import_module(".simulate", __name__).simulate
+
+    @simulate.setter
+    def simulate(self, value):  # the import system binding the submodule: keep the function
+        if not isinstance(value, _types.ModuleType):
+            raise AttributeError("pfhdp_torch.simulate is read-only")
+
+
+_sys.modules[__name__].__class__ = _Package
 
 __version__ = "0.1.0"
 

@@ -28,14 +28,32 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"pfhdp: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from .simulate import ALGOS
+class _AlgoNames:
+    """The choices of ``simulate --algo``, read from :data:`~pfhdp_torch.simulate.ALGOS` only
+    when an ``--algo`` value is checked or listed (importing the simulators, Pyro and the
+    baselines costs start-up time every other subcommand need not pay)."""
 
+    def _names(self) -> list[str]:
+        from .simulate import ALGOS
+
+        return sorted(ALGOS)
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``pfhdp`` parser; with ``command`` (the first argument) only the module that
+    registers that subcommand is imported when it is known (:data:`_LIGHT_COMMANDS`)."""
     p = _Parser(prog="pfhdp", description="PFHDP for value alignment in CIRL")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     s = sub.add_parser("simulate", help="run episodes of a model and write metrics and a plot")
     s.add_argument("model", help="a model file (.toml) or the name of one in models/")
-    s.add_argument("--algo", default="pfhdp", choices=sorted(ALGOS))
+    s.add_argument("--algo", default="pfhdp", choices=_AlgoNames(), metavar="ALGO",
+                   help="the algorithm, one of %(choices)s (default %(default)s)")
     s.add_argument("--steps", type=_positive_int, default=None,
                    help="interaction steps T (default: the model file's run.steps)")
     s.add_argument("--seeds", type=_positive_int, default=10,
@@ -53,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "docs/traces.md) for pfhdp fit-beta")
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_run_options(s)
-    for mod in _command_modules():
+    for mod in _command_modules(_LIGHT_COMMANDS.get(command)):
         mod.add_parser(sub)
     return p
 
@@ -63,11 +81,17 @@ def build_parser() -> argparse.ArgumentParser:
 _COMMAND_MODULES = ("pfhdp_torch.inference.cli", "pfhdp_torch.experiments.cli")
 
 
-def _command_modules():
+#: subcommands whose module is imported alone when the command line names them (the
+#: others' modules — the experiments runner and its simulators — cost start-up time)
+_LIGHT_COMMANDS = {"fit-beta": "pfhdp_torch.inference.cli",
+                   "compare": "pfhdp_torch.inference.cli"}
+
+
+def _command_modules(only: str | None = None):
     import importlib
 
     mods = []
-    for name in _COMMAND_MODULES:
+    for name in _COMMAND_MODULES if only is None else (only,):
         try:
             mods.append(importlib.import_module(name))
         except ModuleNotFoundError as exc:
@@ -172,7 +196,8 @@ def main(argv: list[str] | None = None) -> int:
     from .errors import PFHDPError
 
     try:
-        parser = build_parser()
+        first = (sys.argv[1:] if argv is None else argv)[:1]
+        parser = build_parser(first[0] if first else None)
         args = parser.parse_args(argv)
         if args.command == "simulate":
             return _simulate(args)

@@ -49,3 +49,29 @@ def test_smoke_mode_runs(tmp_path):
     for key in ("numpy_mle", "fit_map", "fit_map_per_person", "big_file"):
         assert res[key]["wall_s"] > 0 and res[key]["peak_mb"] > 0
     assert abs(res["fit_map"]["beta"] / res["numpy_mle"]["beta"] - 1) < 0.1
+
+
+def test_fit_beta_on_the_exact_path_loads_no_optional_library(tmp_path):
+    """``pfhdp fit-beta`` on a maze dataset (the exact path) imports torch and the library's
+    own modules only: Pyro, ArviZ, matplotlib, pandas, xarray, SciPy, SymPy (torch's
+    MultivariateNormal pulls it in) and PettingZoo load only where a path needs them."""
+    import subprocess
+    import sys
+
+    bench = _bench()
+    data = bench.make_dataset(tmp_path, mazes=2, people=3, walks=1, seed=3, min_size=6,
+                              max_size=7)
+    heavy = ("pyro", "arviz", "matplotlib", "pandas", "xarray", "scipy", "sympy",
+             "pettingzoo", "pfhdp_torch.simulate", "pfhdp_torch.experiments")
+    code = ("import sys, json; from pfhdp_torch.cli import main; "
+            f"rc = main(['fit-beta', *{data['traces']!r}, '--models', {data['models']!r}, "
+            f"'--method', 'map', '--out', {str(tmp_path / 'fit')!r}, '--no-progress']); "
+            f"print(json.dumps([rc, sorted(m for m in sys.modules if m.split('.')[0] in "
+            f"{heavy!r} or m in {heavy!r})]))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    rc, loaded = json.loads(res.stdout.strip().splitlines()[-1])
+    assert rc == 0 and loaded == []
+    assert (tmp_path / "fit" / "fit.json").is_file()
+    assert not (tmp_path / "fit" / "posterior.png").exists()  # the figure is opt-in (--plot)

@@ -214,7 +214,7 @@ def test_cli_fit_beta(maze, tmp_path):
     tr_file = write_traces(tmp_path / "maze.csv", ts)
     out = tmp_path / "fit"
     rc = main(["fit-beta", str(tr_file), "--model", str(model_file), "--method", "grid",
-               "--theta-known", "--out", str(out), "--no-progress"])
+               "--theta-known", "--out", str(out), "--no-progress", "--plot"])
     assert rc == 0
     fit = json.loads((out / "fit.json").read_text())
     for key in ("beta_mean", "beta_lo", "beta_hi", "theta_posterior", "beta", "diagnostics"):

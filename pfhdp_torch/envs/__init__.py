@@ -15,7 +15,6 @@ from ..game import CIRLGame
 from .chefworld import make_chefworld
 from .gridworld import make_gridworld
 from .maze import make_maze
-from .pettingzoo_env import CIRLParallelEnv
 
 __all__ = ["ENV_IDS", "CIRLParallelEnv", "make_chefworld", "make_game", "make_gridworld",
            "make_maze"]
@@ -28,6 +27,14 @@ _REGISTRY: dict[str, Callable[..., CIRLGame]] = {
 
 #: The registered environment ids, in registration order.
 ENV_IDS: tuple[str, ...] = tuple(_REGISTRY)
+
+
+def __getattr__(name: str):
+    if name == "CIRLParallelEnv":  # PettingZoo loads only when the wrapper is used
+        from .pettingzoo_env import CIRLParallelEnv
+
+        return CIRLParallelEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_game(env_id: str, **params) -> CIRLGame:

@@ -17,26 +17,36 @@
 - :mod:`.compare` — PSIS-LOO comparison of fitted human models over traces (ArviZ).
 """
 
-from .datasets import Dataset, load_dataset
-from .diff_smc import (
-    RESAMPLING,
-    DifferentiableSMCFilter,
-    DifferentiableTracker,
-    ReparamSeededDirichlet,
-    exact_atom_tracker,
-)
-from .exact import ExactBetaModel, ExactLikelihood, exact_path_applies
-from .fit import METHODS, FitResult, build_beta_model, fit_beta
-from .likelihood import group_log_likelihood, trace_log_likelihood
-from .model import BetaModel, TrackerSettings, human_log_lik
-from .traces import (
-    PackedTraces,
-    Trace,
-    TraceSet,
-    read_traces,
-    traces_from_result,
-    write_traces,
-)
+import importlib as _importlib
+
+#: where each public name lives, imported on first use (PEP 562): reading traces or the
+#: exact likelihood does not load Pyro, the SMC filter or ArviZ
+_LAZY = {
+    "Dataset": "datasets", "load_dataset": "datasets",
+    "RESAMPLING": "diff_smc", "DifferentiableSMCFilter": "diff_smc",
+    "DifferentiableTracker": "diff_smc", "ReparamSeededDirichlet": "diff_smc",
+    "exact_atom_tracker": "diff_smc",
+    "ExactBetaModel": "exact", "ExactLikelihood": "exact", "exact_path_applies": "exact",
+    "METHODS": "fit", "FitResult": "fit", "build_beta_model": "fit", "fit_beta": "fit",
+    "group_log_likelihood": "likelihood", "trace_log_likelihood": "likelihood",
+    "BetaModel": "model", "TrackerSettings": "model", "human_log_lik": "model",
+    "PackedTraces": "traces", "Trace": "traces", "TraceSet": "traces",
+    "read_traces": "traces", "traces_from_result": "traces", "write_traces": "traces",
+}
+
+
+def __getattr__(name: str):
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *_LAZY})
+
 
 __all__ = [
     "METHODS",

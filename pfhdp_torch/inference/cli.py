@@ -2,7 +2,7 @@
 
     pfhdp fit-beta TRACES... (--model MODEL | --models DIR) [--method map|svi|grid|nuts]
                    [--theta-known] [--per-person] [--share-beta] [--depth D]
-                   [--robot-model soft|argmax] [--loo] --out DIR
+                   [--robot-model soft|argmax] [--loo] [--plot] --out DIR
 
 With ``--models DIR`` each trace's ``model`` names its game, looked up as
 ``DIR/NAME.toml`` then in ``models/``: one β (or one per person) across all games
@@ -10,10 +10,12 @@ With ``--models DIR`` each trace's ``model`` names its game, looked up as
 per trace at the posterior draws, for ``pfhdp compare``.
 
 Writes ``DIR/fit.json`` (``beta``, ``beta_mean``, ``beta_lo``/``beta_hi`` — the 90%
-interval —, ``theta_posterior`` per trace, diagnostics), ``DIR/posterior.png`` and
-``DIR/fitted-model.toml`` (the model file with the fitted β, runnable by
-``pfhdp simulate``) atomically; ``--save-model NAME`` also writes ``models/NAME.toml``
-(never over a shipped model or an existing file), staged with the other outputs.
+interval —, ``theta_posterior`` per trace, diagnostics) and ``DIR/fitted-model.toml``
+(the model file with the fitted β, runnable by ``pfhdp simulate``) atomically, with
+``--plot`` also ``DIR/posterior.png`` (the figure is opt-in: every number in it is in
+``fit.json``, and drawing it costs more than the fit on the exact path);
+``--save-model NAME`` also writes ``models/NAME.toml`` (never over a shipped model or an
+existing file), staged with the other outputs.
 ``--method nuts`` runs Pyro's NUTS (``--num-chains`` chains of ``--num-warmup`` +
 ``--num-samples`` steps); ``fit.json`` then has R̂ and the bulk/tail ESS in its
 diagnostics. When every recorded action is optimal the fit warns on stderr and says so
@@ -23,6 +25,7 @@ in ``fit.json`` (``all_optimal``, ``notes``).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import warnings
@@ -109,6 +112,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="also write the fitted model to models/NAME.toml (not the name of a "
                         "shipped model, not over an existing file)")
     p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--plot", action="store_true",
+                   help="also write DIR/posterior.png (the posterior of β and of θ̂ per "
+                        "trace; loads matplotlib, which costs about as much as a fit of a "
+                        "large dataset)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_run_options(p)
     p.set_defaults(func=run)
@@ -128,7 +135,8 @@ def _nonneg_int(text: str) -> int:
     return v
 
 
-_FIT_FILES = ("fit.json", "posterior.png", "fitted-model.toml")
+def _write_json(path: Path, obj) -> None:
+    path.write_text(json.dumps(obj, indent=2) + "\n")
 
 
 def _check_save_model(name: str | None):
@@ -205,8 +213,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from ..errors import PlanningError, RationalityUnidentifiedWarning
-    from ..outputs import check_output_dir, refuse_clobber
-    from ..simulate import write_json, write_run
+    from ..outputs import check_output_dir, refuse_clobber, write_outputs
     from ..threads import configure_threads
     from .datasets import load_dataset
     from .exact import build_exact_model
@@ -232,7 +239,8 @@ def run(args) -> int:
     cfg = next(iter(configs.values())) if not many else configs
     inputs = {f"the trace file {t}": t for t in args.traces}
     inputs.update({f"the model file {c.path}": c.path for c in configs.values() if c.path})
-    names = [*_FIT_FILES[:2], *([f"fitted-model-{k}.toml" for k in configs] if many
+    names = ["fit.json", *(["posterior.png"] if args.plot else []),
+             *([f"fitted-model-{k}.toml" for k in configs] if many
                                 else ["fitted-model.toml"]), *(["loo.nc"] if args.loo else [])]
     for name in names:
         refuse_clobber(out / name, "--out", inputs)
@@ -283,8 +291,9 @@ def run(args) -> int:
     summary.update({"traces": files[0] if len(files) == 1 else files,
                     "model_file": (str(cfg.path or cfg.name) if not many else
                                    {k: str(c.path or c.name) for k, c in configs.items()})})
-    outputs = {"fit.json": partial(write_json, obj=summary),
-               "posterior.png": lambda p: result.plot(p)}
+    outputs = {"fit.json": partial(_write_json, obj=summary)}
+    if args.plot:
+        outputs["posterior.png"] = lambda p: result.plot(p)
     fitted = {}
     for key, c in configs.items():
         fitted[key] = result.to_model_config(c, name=args.save_model or f"{c.name}-fit")
@@ -301,7 +310,7 @@ def run(args) -> int:
     if save_path is not None:
         text = header + next(iter(fitted.values())).to_toml()
         extra[save_path] = lambda p: p.write_text(text)
-    paths = write_run(out, outputs, extra=extra)
+    paths = write_outputs(out, outputs, extra=extra)
     what = cfg.name if not many else f"{len(configs)} games"
     print(f"{what}: β = {result.beta:.4g} (90% interval {result.beta_lo:.4g} – "
           f"{result.beta_hi:.4g}, {args.method}) from {len(traces)} traces, "
@@ -313,7 +322,8 @@ def run(args) -> int:
     print(f"wrote {paths['fit.json']}, {fitted_where}")
     if args.loo:
         print(f"pointwise log-likelihood: {paths['loo.nc']} (pfhdp compare)")
-    print(f"plot: {paths['posterior.png']}")
+    if args.plot:
+        print(f"plot: {paths['posterior.png']}")
     if save_path is not None:
         print(f"model: {save_path} (pfhdp simulate {args.save_model} …)")
     return 0

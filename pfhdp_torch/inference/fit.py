@@ -30,18 +30,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import pyro
-import pyro.distributions as dist
 import torch
-from pyro.infer import SVI, Trace_ELBO, TraceEnum_ELBO
-from pyro.infer.autoguide import AutoDelta, AutoNormal, init_to_median
-from pyro.optim import ClippedAdam
+import torch.distributions as dist  # Pyro's Normal/HalfNormal are these (same log_prob)
 
 from .._numerics import flush_denormal
 from ..config import ModelConfig
 from ..errors import FitError, RationalityUnidentifiedWarning
 from ..planning import BeliefSpacePlanner, value_iteration
-from ..robot import BayesianRobot
 from .likelihood import group_log_likelihood
 from .model import BetaModel, TrackerSettings
 from .traces import TraceSet
@@ -284,6 +279,8 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                                                                   qstar=qstar, **opts)
     default_br = cfg.robot_beta
     beta_r = torch.tensor([t.robot.get("beta_r", default_br) for t in traces], dtype=game.dtype)
+    from ..robot import BayesianRobot
+
     robot = BayesianRobot(plan_r, beta_r=float(beta_r[0]), soft_rationality=lam, human_model=hm)
     if tracker is None:
         kappa = _uniform(traces, "tracker", "kappa", cfg.tracker.kappa)
@@ -337,6 +334,9 @@ def _log_joint(model: BetaModel, v: torch.Tensor, *, seed: int | None = None) ->
 
 
 def _optimise(model: BetaModel, guide, *, num_steps: int, lr: float, progress) -> list[float]:
+    from pyro.infer import SVI, Trace_ELBO, TraceEnum_ELBO
+    from pyro.optim import ClippedAdam
+
     # θ̂ is summed out exactly by TraceEnum_ELBO; observed (theta_known) nothing is left to
     # enumerate and the plain ELBO is the same objective
     # (the exact model sums θ̂ out inside its factor: nothing to enumerate either)
@@ -671,8 +671,7 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
     notes: list[str] = []
     if method == "map":
         v_hat, v, cov = _laplace(model, v0, notes)
-        draws_u = _mvn_draws(torch.distributions.MultivariateNormal(v.double(), cov.double()),
-                             num_draws, g)
+        draws_u = _mvn_draws(v.double(), cov.double(), num_draws, g)
         diag["laplace_sd"] = cov.diagonal().sqrt().tolist()
         point_trace = model.beta_per_trace(_unpack(model, v_hat))
         point = math.exp(float(v_hat[0]))
@@ -708,6 +707,9 @@ def _run_autoguide(model: BetaModel, method: str, *, steps: int, lr: float, seed
     """Adam on the ELBO of an AutoDelta (``map``) or AutoNormal (``svi``) guide (θ̂ summed
     out by ``TraceEnum_ELBO``). Returns (unconstrained location ``[dim]``, scale ``[dim]``
     or ``None``, the loss per step)."""
+    import pyro
+    from pyro.infer.autoguide import AutoDelta, AutoNormal, init_to_median
+
     dtype = model.game.dtype
     pyro.set_rng_seed(seed)
     with pyro.get_param_store().scope():
@@ -777,6 +779,7 @@ def _fit_nuts(model: BetaModel, g: torch.Generator, *, seed: int, progress,
     With ``share_beta`` the tracker re-runs at every β with its random numbers held
     fixed (common random numbers), so the potential is a deterministic, smooth function
     of β, as Hamiltonian Monte Carlo needs."""
+    import pyro
     from pyro.infer.mcmc import MCMC, NUTS
 
     dtype = model.game.dtype
@@ -880,9 +883,21 @@ def _to_unconstrained(name: str, value: torch.Tensor) -> torch.Tensor:
     return value.detach()
 
 
-def _mvn_draws(mvn, n: int, g: torch.Generator) -> torch.Tensor:
-    z = torch.randn(n, mvn.loc.shape[-1], generator=g, dtype=torch.float64)
-    return mvn.loc + z @ mvn.scale_tril.T
+# (torch.distributions.MultivariateNormal would do, but its first use imports SymPy
+# through torch's shape checks: about a second of start-up)
+def _mvn_draws(loc: torch.Tensor, cov: torch.Tensor, n: int, g: torch.Generator
+               ) -> torch.Tensor:
+    """``n`` draws of N(loc, cov) ``[n, dim]``: loc + L z, L L^T = cov, z ~ N(0, I)."""
+    z = torch.randn(n, loc.shape[-1], generator=g, dtype=torch.float64)
+    return loc + z @ torch.linalg.cholesky(cov).T
+
+
+def _mvn_log_prob(x: torch.Tensor, loc: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
+    """log N(x | loc, cov) for x ``[n, dim]``: −½ (k log 2π + |L⁻¹(x − loc)|²) − log det L."""
+    L = torch.linalg.cholesky(cov)
+    white = torch.linalg.solve_triangular(L, (x - loc).T, upper=False)  # [dim, n]
+    k = loc.shape[-1]
+    return -0.5 * (k * math.log(2 * math.pi) + white.pow(2).sum(0)) - L.diagonal().log().sum()
 
 
 def _draw_dict(model: BetaModel, draws_u: torch.Tensor) -> dict:
@@ -930,8 +945,7 @@ def _kish(logp: torch.Tensor, sub: torch.Tensor, draws_u: torch.Tensor):
     draws (the Laplace or AutoNormal approximation)."""
     mu = draws_u.mean(0)
     cov = torch.atleast_2d(torch.cov(draws_u.T))
-    q = torch.distributions.MultivariateNormal(mu, cov + 1e-12 * torch.eye(len(mu),
-                                                                           dtype=mu.dtype))
-    lw = logp - q.log_prob(sub.double())
+    lw = logp - _mvn_log_prob(sub.double(), mu, cov + 1e-12 * torch.eye(len(mu),
+                                                                      dtype=mu.dtype))
     w = torch.softmax(lw, 0)
     return float(1.0 / (w * w).sum()), int(len(lw))

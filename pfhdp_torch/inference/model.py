@@ -29,16 +29,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import pyro
-import pyro.distributions as dist
 import torch
-from pyro.ops.indexing import Vindex
 
 from ..planning import BeliefSpacePlanner
-from ..robot import BayesianRobot
-from .diff_smc import DifferentiableTracker, exact_atom_tracker
 from .traces import TraceSet
+
+if TYPE_CHECKING:  # Pyro and the robot load only where the model is run
+    from ..robot import BayesianRobot
 
 __all__ = ["BetaModel", "TrackerSettings", "human_log_lik"]
 
@@ -158,6 +157,8 @@ class BetaModel:
             ``(b_H(b_R) [trace, time, theta], ESS [trace, time])``; in the graph of
             ``beta_r`` when it requires grad.
         """
+        from .diff_smc import DifferentiableTracker, exact_atom_tracker
+
         st = self.settings
         if st.atoms is not None and st.kappa is None and st.enumerate_atoms:
             b_h, _ = exact_atom_tracker(self.robot, st.atoms[0], st.atoms[1], self.states,
@@ -241,6 +242,9 @@ class BetaModel:
         """The β sites: β ~ LogNormal(loc, scale) (inference on log β), or per person
         log β_p = m + s·z_p with m ~ Normal(loc, scale), s ~ HalfNormal, z_p ~ Normal(0, 1)
         (non-centred). Returns β per trace, a 0-d tensor or ``[trace]``."""
+        import pyro
+        import pyro.distributions as dist
+
         dtype = self.game.dtype
         loc = torch.tensor(self.prior_loc, dtype=dtype)
         scale = torch.tensor(self.prior_scale, dtype=dtype)
@@ -255,6 +259,10 @@ class BetaModel:
         return beta_p[self.person_index]  # [trace]
 
     def __call__(self):
+        import pyro
+        import pyro.distributions as dist
+        from pyro.ops.indexing import Vindex
+
         n, T = self.num_traces, self.num_steps
         beta_trace = self.sample_beta()
         lp = self.log_pi(beta_trace)  # [trace, time, Θ, AH]

@@ -31,7 +31,6 @@ from .._numerics import MAX_RATIONALITY
 from ..errors import FitError, TraceFileError
 from ..game import CIRLGame
 from ..outputs import atomic_write
-from ..tracker import BeliefTracker
 
 __all__ = [
     "ROBOT_KEYS",
@@ -1001,6 +1000,8 @@ def traces_from_result(result, *, game: CIRLGame, model: str | None = None,
         person: recorded as every trace's person (default: none).
         prefix: trace ids are ``prefix + seed``.
     """
+    from ..tracker import BeliefTracker
+
     robot_meta, tracker_meta = {}, {}
     if robot is not None:
         robot_meta = {"beta_r": float(robot.beta_r), "depth": int(robot.planner.depth),
