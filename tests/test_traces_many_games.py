@@ -134,3 +134,78 @@ def test_jsonl_trace_record_rows_can_name_games(tmp_path):
              "action_h": 3}]
     p.write_text("\n".join(json.dumps(r) for r in recs) + "\n")
     assert read_traces(p, models=GAMES).game_keys == ["b"]
+
+
+def _simulated_traces():
+    """ChefWorld episodes: rewards, robot beliefs, θ̂ and settings on every trace."""
+    from pfhdp_torch import build_agents, load_model, run_interaction
+    from pfhdp_torch.inference import traces_from_result
+
+    cfg = load_model("chefworld-4x3")
+    ag = build_agents(cfg)
+    res = run_interaction(human=ag.human, robot=ag.robot, tracker=ag.tracker, steps=12,
+                          seeds=[0, 1, 2])
+    return ag.game, traces_from_result(res, game=ag.game, model=cfg.name, robot=ag.robot,
+                                       tracker=ag.tracker, person="p")
+
+
+def _same_traces(x: TraceSet, y: TraceSet):
+    assert x.ids == y.ids and x.game_keys == y.game_keys
+    for a, b in zip(x, y):
+        for f in ("states", "actions_r", "actions_h", "rewards", "belief_r"):
+            va, vb = getattr(a, f), getattr(b, f)
+            assert (va is None) == (vb is None), f
+            if va is not None:
+                assert va.dtype == vb.dtype and torch.equal(va, vb), f
+        for f in ("theta", "person", "model", "robot", "tracker", "meta"):
+            assert getattr(a, f) == getattr(b, f), f
+
+
+def test_fast_step_lines_read_as_the_json_parser_reads_them(tmp_path):
+    """Step lines in write_traces' own layout are read without json.loads; the same file
+    re-serialised compactly (every line through the JSON parser) gives identical traces,
+    and a mix of both layouts too."""
+    game, trs = _simulated_traces()
+    canon = write_traces(tmp_path / "canon.jsonl", trs)
+    lines = canon.read_text().splitlines()
+    compact = [json.dumps(json.loads(ln), separators=(",", ":")) for ln in lines]
+    assert not any(ln.startswith('{"record": "step"') for ln in compact)
+    (tmp_path / "compact.jsonl").write_text("\n".join(compact) + "\n")
+    (tmp_path / "mixed.jsonl").write_text(
+        "\n".join(c if i % 3 else ln for i, (ln, c) in enumerate(zip(lines, compact))) + "\n")
+    ref = read_traces(tmp_path / "compact.jsonl", game)
+    assert ref[0].rewards is not None and ref[0].belief_r is not None
+    _same_traces(read_traces(canon, game), ref)
+    _same_traces(read_traces(tmp_path / "mixed.jsonl", game), ref)
+    # without beliefs every step line takes the fast path: still the same
+    plain = [json.loads(ln) for ln in lines]
+    for r in plain:
+        r.pop("belief_r", None)
+    (tmp_path / "nob.jsonl").write_text("".join(json.dumps(r) + "\n" for r in plain))
+    (tmp_path / "nobc.jsonl").write_text(
+        "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in plain))
+    _same_traces(read_traces(tmp_path / "nob.jsonl", game),
+                 read_traces(tmp_path / "nobc.jsonl", game))
+
+
+@pytest.mark.parametrize("line, field, message", [
+    ('{"record": "step", "trace": "a1", "step": 1, "state": 9, "action_r": 0, "action_h": 1}',
+     "state", "not a state"),
+    ('{"record": "step", "trace": "a1", "step": 2, "state": 1, "action_r": 0, "action_h": 1}',
+     "step", "step = 2, expected 1"),
+    ('{"record": "step", "trace": "a1", "step": 1, "state": 1, "action_r": 0, "action_h": 1, '
+     '"reward": 1e999}', "reward", "must be finite"),
+    ('{"record": "step", "trace": "a1", "step": 01, "state": 1, "action_r": 0, "action_h": 1}',
+     "-", "not valid JSON"),
+    ('{"record": "step", "trace": "a1", "step": 1, "state": 1, "action_r": 0, "action_h": 1}'
+     '{"record": "step"}', "-", "not valid JSON"),
+])
+def test_bad_fast_step_lines_are_reported_at_their_line(tmp_path, line, field, message):
+    head = ('{"record": "trace", "trace": "a1", "model": "a"}\n'
+            '{"record": "step", "trace": "a1", "step": 0, "state": 0, "action_r": 0, '
+            '"action_h": 1}\n')
+    f = tmp_path / "bad.jsonl"
+    f.write_text(head + line + "\n")
+    with pytest.raises(TraceFileError) as err:
+        read_traces(f, models=GAMES)
+    assert f"bad.jsonl:3: {field}: " in str(err.value) and message in str(err.value)

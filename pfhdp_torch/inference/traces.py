@@ -20,6 +20,7 @@ import io
 import json
 import math
 import os
+import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -303,6 +304,44 @@ class _Row:
     belief_r: list[float] | None
 
 
+class _Rows:
+    """The step rows of one file, column-wise in file order (one Python object per row
+    would cost more than the rest of the reading); ``rows[i]`` is a :class:`_Row` for
+    messages."""
+
+    __slots__ = ("belief", "ints", "line", "reward", "trace")
+
+    def __init__(self):
+        self.line: list[int] = []
+        self.trace: list[str] = []
+        self.ints: list = []  # flat (step, state, action_r, action_h) per row, int or str
+        self.reward: dict[int, float] = {}  # row → reward, where given
+        self.belief: dict[int, list[float]] = {}  # row → b_R, where given
+
+    def add(self, row: _Row) -> None:
+        i = len(self.line)
+        self.line.append(row.line)
+        self.trace.append(row.trace)
+        self.ints += (row.step, row.state, row.action_r, row.action_h)
+        if row.reward is not None:
+            self.reward[i] = row.reward
+        if row.belief_r is not None:
+            self.belief[i] = row.belief_r
+
+    def __len__(self) -> int:
+        return len(self.line)
+
+    def __getitem__(self, i: int) -> _Row:
+        st, s, ar, ah = (int(x) for x in self.ints[4 * i: 4 * i + 4])
+        return _Row(self.line[i], self.trace[i], st, s, ar, ah, self.reward.get(i),
+                    self.belief.get(i))
+
+    def columns(self) -> torch.Tensor:
+        """``[row, (state, action_r, action_h, step)]`` long."""
+        flat = torch.tensor(list(map(int, self.ints)), dtype=torch.long).view(-1, 4)
+        return flat[:, [1, 2, 3, 0]]
+
+
 @dataclass
 class _Meta:
     line: int | None = None
@@ -440,37 +479,37 @@ def _set_meta(metas: dict, trace: str, key: str, value, line: int, problems: _Pr
     m.lines.setdefault(key, line)
 
 
-_STEP_ALLOWED = frozenset({"record", *_STEP_KEYS, *_STEP_OPTIONAL})
-
-
-def _fast_step(rec: dict, line: int) -> _Row | None:
-    """A well-formed JSON step record without a belief, or ``None`` (then the checking
-    parser reads it and reports what is wrong)."""
-    try:
-        tr, st, s, ar, ah = (rec["trace"], rec["step"], rec["state"], rec["action_r"],
-                             rec["action_h"])
-    except KeyError:
-        return None
-    if not (type(st) is int and type(s) is int and type(ar) is int and type(ah) is int):
-        return None
-    if type(tr) is not str:
-        if type(tr) is not int:
-            return None
-        tr = str(tr)
-    rw = rec.get("reward")
-    if rw is not None:
-        if type(rw) is int:
-            rw = float(rw)
-        elif type(rw) is not float or not math.isfinite(rw):
-            return None
-    if rec.get("belief_r") is not None:
-        return None
-    return _Row(line, tr, st, s, ar, ah, rw, None)
+_JSON_INT = r"-?(?:0|[1-9][0-9]*)"
+#: a step record exactly as :func:`write_traces` (``json.dumps``) writes it, without a
+#: belief: a line that matches is valid JSON with these values (the trace name has no
+#: escapes, the integers no leading zeros), so it needs no JSON parser; any other line
+#: goes through ``json.loads`` and the checking parser
+_FAST_STEP = re.compile(
+    r'\{"record": "step", "trace": "([^"\\\x00-\x1f]*)", '
+    rf'"step": ({_JSON_INT}), "state": ({_JSON_INT}), "action_r": ({_JSON_INT}), '
+    rf'"action_h": ({_JSON_INT})'
+    rf'(?:, "reward": ({_JSON_INT}(?:\.[0-9]+)?(?:[eE][-+]?[0-9]+)?))?\}}')
 
 
 def _read_jsonl(text: str, problems: _Problems):
-    rows, metas = [], {}
+    rows, metas = _Rows(), {}
+    fast = _FAST_STEP.fullmatch
+    lines, traces, ints, rewards = rows.line, rows.trace, rows.ints, rows.reward
     for line_no, raw in enumerate(text.splitlines(), start=1):
+        m = fast(raw)
+        if m is not None:
+            tr, *st, rw = m.groups()
+            if rw is not None:
+                rw = float(rw)
+                if not math.isfinite(rw):  # e.g. 1e999: the checking parser reports it
+                    m = None
+                else:
+                    rewards[len(lines)] = rw
+            if m is not None:
+                lines.append(line_no)
+                traces.append(tr)
+                ints += st
+                continue
         if not raw.strip():
             continue
         try:
@@ -483,10 +522,6 @@ def _read_jsonl(text: str, problems: _Problems):
             continue
         kind = rec.get("record")
         if kind == "step":
-            row = _fast_step(rec, line_no) if rec.keys() <= _STEP_ALLOWED else None
-            if row is not None:
-                rows.append(row)
-                continue
             unknown = sorted(set(rec) - {"record", *_STEP_KEYS, *_STEP_OPTIONAL})
             if unknown:
                 problems.add(line_no, unknown[0], "unknown field of a step record; expected "
@@ -494,7 +529,7 @@ def _read_jsonl(text: str, problems: _Problems):
                 continue
             row = _parse_step(rec, line_no, problems, csv_text=False)
             if row is not None:
-                rows.append(row)
+                rows.add(row)
         elif kind == "trace":
             unknown = sorted(set(rec) - {"record", *_TRACE_KEYS})
             if unknown:
@@ -552,7 +587,7 @@ _CSV_META = ("model", "theta", "person", "seed",
 
 
 def _read_csv(text: str, problems: _Problems):
-    rows, metas = [], {}
+    rows, metas = _Rows(), {}
     reader = csv.reader(io.StringIO(text))
     try:
         header = next(reader)
@@ -581,7 +616,7 @@ def _read_csv(text: str, problems: _Problems):
         row = _parse_step(rec, line_no, problems, csv_text=True)
         if row is None:
             continue
-        rows.append(row)
+        rows.add(row)
         for key in _CSV_META:
             v = rec.get(key, "")
             if v == "":
@@ -627,23 +662,24 @@ def _check_meta(tid: str, meta: _Meta, TH: int | None, problems: _Problems,
     return theta
 
 
-def _validate_rows(rows: list[_Row], cols_all: torch.Tensor, groups: list[list[int]],
-                   thetas: list[int | None], game: CIRLGame, problems: _Problems) -> None:
-    """Check the steps of the traces ``groups`` (row indices, in file order) against one
-    game, vectorised over rows (no dense transition: T is read from the sparse form).
+def _validate_rows(rows: _Rows, cols_all: torch.Tensor, order: torch.Tensor,
+                   lengths: torch.Tensor, thetas: list[int | None], game: CIRLGame,
+                   problems: _Problems) -> None:
+    """Check the steps of some traces against one game, vectorised over rows (no dense
+    transition: T is read from the sparse form). ``order`` ``[n]``: their row indices,
+    trace after trace (each trace's rows in file order); ``lengths`` ``[trace]``.
 
     Each problem is reported at its row's line with the same field and message as a
     row-by-row check would give (docs/traces.md, "Validation").
     """
     S, AH, AR, TH = game.num_states, game.num_actions_h, game.num_actions_r, game.num_thetas
-    order = [i for g in groups for i in g]
-    n = len(order)
-    lengths = torch.tensor([len(g) for g in groups], dtype=torch.long)
-    tix = torch.repeat_interleave(torch.arange(len(groups)), lengths)  # trace of each row
+    order_l = order.tolist()
+    n = len(order_l)
+    tix = torch.repeat_interleave(torch.arange(len(lengths)), lengths)  # trace of each row
     first = torch.zeros(n, dtype=torch.bool)
     starts = torch.cumsum(lengths, 0) - lengths
     first[starts] = True
-    st, ar, ah, step = cols_all[torch.tensor(order, dtype=torch.long)].unbind(-1)
+    st, ar, ah, step = cols_all[order].unbind(-1)
     ok_s, ok_h, ok_r = (st >= 0) & (st < S), (ah >= 0) & (ah < AH), (ar >= 0) & (ar < AR)
     prev = torch.roll(torch.arange(n), 1)  # row before (meaningful where not first)
     expected = torch.where(first, 0, step[prev] + 1)
@@ -658,21 +694,28 @@ def _validate_rows(rows: list[_Row], cols_all: torch.Tensor, groups: list[list[i
         bad_t[fi] = game.transition_prob(st[pi], ah[pi], ar[pi], st[fi]) <= 0
     th = torch.tensor([-1 if t is None else t for t in thetas], dtype=torch.long)[tix]
     bad_rw = torch.zeros(n, dtype=torch.bool)
-    has_rw = torch.tensor([rows[i].reward is not None for i in order], dtype=torch.bool).view(n)
-    ci = (has_rw & (th >= 0) & in_range).nonzero().flatten()
-    if len(ci):
-        ci = ci[~game.terminal[st[ci]]]
-        want = game.reward[st[ci], ah[ci], ar[ci], th[ci]].double()
-        got = torch.tensor([rows[order[i]].reward for i in ci.tolist()], dtype=torch.float64)
-        bad_rw[ci] = (want - got).abs() > 1e-6 * want.abs().clamp_min(1.0)
     bad_b = torch.zeros(n, dtype=torch.bool)
-    for j, i in enumerate(order):
-        b = rows[i].belief_r
-        if b is not None and (len(b) != TH or min(b, default=0) < 0 or abs(sum(b) - 1) > 1e-4):
+    pos = None
+    if rows.reward or rows.belief:
+        pos = torch.full((len(rows),), -1, dtype=torch.long)
+        pos[order] = torch.arange(n)  # row → its place in ``order``
+    if rows.reward:
+        has_rw = torch.zeros(len(rows), dtype=torch.bool)
+        has_rw[list(rows.reward)] = True
+        ci = (has_rw[order] & (th >= 0) & in_range).nonzero().flatten()
+        if len(ci):
+            ci = ci[~game.terminal[st[ci]]]
+            want = game.reward[st[ci], ah[ci], ar[ci], th[ci]].double()
+            got = torch.tensor([rows.reward[order_l[i]] for i in ci.tolist()],
+                               dtype=torch.float64)
+            bad_rw[ci] = (want - got).abs() > 1e-6 * want.abs().clamp_min(1.0)
+    for i, b in rows.belief.items():
+        j = int(pos[i])
+        if j >= 0 and (len(b) != TH or min(b, default=0) < 0 or abs(sum(b) - 1) > 1e-4):
             bad_b[j] = True
     bad = ~in_range | bad_step | bad_p0 | bad_t | bad_rw | bad_b
     for j in bad.nonzero().flatten().tolist():
-        r = rows[order[j]]
+        r = rows[order_l[j]]
         if not ok_s[j]:
             problems.add(r.line, "state", f"state = {r.state} is not a state of the game "
                          f"(0..{S - 1})")
@@ -686,7 +729,7 @@ def _validate_rows(rows: list[_Row], cols_all: torch.Tensor, groups: list[list[i
             if first[j]:
                 what = "the first step of a trace must be 0"
             else:
-                p = rows[order[j - 1]]
+                p = rows[order_l[j - 1]]
                 what = f"the previous step of trace {r.trace!r} (line {p.line}) was {p.step}"
             problems.add(r.line, "step", f"step = {r.step}, expected {int(expected[j])}: "
                          f"{what} (steps must be 0, 1, 2, … without gaps, in order)")
@@ -702,7 +745,7 @@ def _validate_rows(rows: list[_Row], cols_all: torch.Tensor, groups: list[list[i
             problems.add(r.line, "state", f"state = {r.state} cannot start a trace: the "
                          "game's initial distribution P0 gives it probability 0")
         if bad_t[j]:
-            p = rows[order[j - 1]]
+            p = rows[order_l[j - 1]]
             succ = game.successors(p.state, p.action_h, p.action_r)
             problems.add(r.line, "state", f"state = {r.state} cannot follow state "
                          f"{p.state} with action_h = {p.action_h}, action_r = "
@@ -716,8 +759,8 @@ def _validate_rows(rows: list[_Row], cols_all: torch.Tensor, groups: list[list[i
                          f"θ={t}) = {want:g}")
 
 
-def _build_trace(tid: str, trs: list[_Row], cols: torch.Tensor, meta: _Meta, theta,
-                 game: CIRLGame) -> Trace:
+def _build_trace(tid: str, cols: torch.Tensor, rewards, beliefs, meta: _Meta,
+                 theta) -> Trace:
     vals = meta.values
     robot, tracker = {}, {}
     for k, v in vals.items():
@@ -727,12 +770,6 @@ def _build_trace(tid: str, trs: list[_Row], cols: torch.Tensor, meta: _Meta, the
     extra = dict(vals.get("__extra__", {}))
     if "seed" in vals:
         extra["seed"] = vals["seed"]
-    rewards = (torch.tensor([r.reward for r in trs], dtype=game.dtype)
-               if trs[0].reward is not None and all(r.reward is not None for r in trs)
-               else None)
-    beliefs = (torch.tensor([r.belief_r for r in trs], dtype=game.dtype)
-               if trs[0].belief_r is not None and all(r.belief_r is not None for r in trs)
-               else None)
     return Trace(  # cols: [field, time] views into the file's column tensor
         trace_id=tid, states=cols[0], actions_r=cols[1], actions_h=cols[2],
         rewards=rewards, belief_r=beliefs, theta=theta, person=vals.get("person"),
@@ -740,49 +777,78 @@ def _build_trace(tid: str, trs: list[_Row], cols: torch.Tensor, meta: _Meta, the
     )
 
 
-def _validate(rows: list[_Row], metas: dict, resolve, problems: _Problems,
+def _validate(rows: _Rows, metas: dict, resolve, problems: _Problems,
               model_name: str | None) -> list[tuple[Trace, str]]:
     """Validate one file's rows; ``resolve(model, line)`` gives ``(key, game)`` for a
     trace's model name (``None`` when a problem was reported). Returns (trace, game key)
     pairs in first-seen order."""
-    by_trace: dict[str, list[int]] = {}
-    for i, r in enumerate(rows):
-        by_trace.setdefault(r.trace, []).append(i)
+    code_of: dict[str, int] = {}
+    code = torch.tensor([code_of.setdefault(t, len(code_of)) for t in rows.trace],
+                        dtype=torch.long)  # the trace of each row [row]
+    tids = list(code_of)  # first-seen order
+    counts = torch.bincount(code, minlength=len(tids))  # rows per trace
+    order = torch.argsort(code, stable=True)  # rows trace after trace, file order within
+    starts = torch.cumsum(counts, 0) - counts
+    first_row = order[starts].tolist()
     for tid, m in metas.items():
-        if tid not in by_trace:
+        if tid not in code_of:
             problems.add(m.line, "trace", f"trace {tid!r} has metadata but no steps")
     # traces grouped by game
-    per_game: dict[str, tuple[CIRLGame, list[str]]] = {}
-    thetas: dict[str, int | None] = {}
-    for tid, idx in by_trace.items():
+    keys: dict[str, tuple[int, CIRLGame]] = {}
+    game_of = torch.full((len(tids),), -1, dtype=torch.long)  # [trace] index into keys
+    thetas: list[int | None] = []
+    key_list = []
+    for k, tid in enumerate(tids):
         meta = metas.get(tid, _Meta())
         model = meta.values.get("model")
-        line = meta.lines.get("model", meta.line or rows[idx[0]].line)
+        line = meta.lines.get("model", meta.line or rows.line[first_row[k]])
         got = resolve(model, line, tid)
         if got is None:
-            thetas[tid] = _check_meta(tid, meta, None, problems, model_name)
+            thetas.append(_check_meta(tid, meta, None, problems, model_name))
+            key_list.append(None)
             continue
         key, game = got
-        thetas[tid] = _check_meta(tid, meta, game.num_thetas, problems, model_name)
-        per_game.setdefault(key, (game, []))[1].append(tid)
+        thetas.append(_check_meta(tid, meta, game.num_thetas, problems, model_name))
+        game_of[k] = keys.setdefault(key, (len(keys), game))[0]
+        key_list.append(key)
     # [row, (state, action_r, action_h, step)] in file order: one tensor for the file
-    cols = torch.tensor([(r.state, r.action_r, r.action_h, r.step) for r in rows],
-                        dtype=torch.long).view(len(rows), 4)
-    for game, tids in per_game.values():
-        _validate_rows(rows, cols, [by_trace[t] for t in tids], [thetas[t] for t in tids],
-                       game, problems)
+    cols = rows.columns()
+    game_of_row = game_of[code[order]]  # [row in ``order``]
+    for gi, game in keys.values():
+        ks = (game_of == gi).nonzero().flatten()
+        _validate_rows(rows, cols, order[game_of_row == gi], counts[ks],
+                       [thetas[k] for k in ks.tolist()], game, problems)
     if problems:
         return []
-    order = [i for idx in by_trace.values() for i in idx]
-    by_field = cols[torch.tensor(order, dtype=torch.long)].T[:3].contiguous()  # [3, row]
+    by_field = cols[order].T[:3].contiguous()  # [3, row]
+    rewards = None
+    if rows.reward:  # a trace has rewards when every one of its rows has one
+        rw = torch.full((len(rows),), math.nan, dtype=torch.float64)
+        rw[list(rows.reward)] = torch.tensor(list(rows.reward.values()), dtype=torch.float64)
+        rewards = rw[order]
+        n_rw = torch.zeros(len(tids), dtype=torch.long).index_add_(
+            0, code, (~rw.isnan()).long())
+    n_b = None
+    if rows.belief:
+        has_b = torch.zeros(len(rows), dtype=torch.long)
+        has_b[list(rows.belief)] = 1
+        n_b = torch.zeros(len(tids), dtype=torch.long).index_add_(0, code, has_b)
     out = []
-    key_of = {t: k for k, (_, tids) in per_game.items() for t in tids}
+    order_l = order.tolist()
+    bounds = torch.cumsum(counts, 0).tolist()
+    counts_l = counts.tolist()
     start = 0
-    for tid, idx in by_trace.items():
-        key = key_of[tid]
-        end = start + len(idx)
-        out.append((_build_trace(tid, [rows[i] for i in idx], by_field[:, start:end],
-                                 metas.get(tid, _Meta()), thetas[tid], per_game[key][0]), key))
+    for k, tid in enumerate(tids):
+        end = bounds[k]
+        game = keys[key_list[k]][1]
+        tr_rw = tr_b = None
+        if rewards is not None and int(n_rw[k]) == counts_l[k]:
+            tr_rw = rewards[start:end].to(game.dtype)
+        if n_b is not None and int(n_b[k]) == counts_l[k]:
+            tr_b = torch.tensor([rows.belief[i] for i in order_l[start:end]],
+                                dtype=game.dtype)
+        out.append((_build_trace(tid, by_field[:, start:end], tr_rw, tr_b,
+                                 metas.get(tid, _Meta()), thetas[k]), key_list[k]))
         start = end
     return out
 
@@ -866,8 +932,8 @@ def read_traces(path, game: CIRLGame | None = None, *, model_name: str | None = 
                 problems.add(m.line, "trace", f"trace {tid!r} is also in {seen[tid]}; trace "
                              "names must be unique across the files of one set")
         first_line: dict[str, int] = {}
-        for r in rows:
-            first_line.setdefault(r.trace, r.line)
+        for tid, line in zip(rows.trace, rows.line):
+            first_line.setdefault(tid, line)
         for tid, line in first_line.items():
             if tid in seen and tid not in metas:
                 problems.add(line, "trace", f"trace {tid!r} is also in {seen[tid]}; trace "
