@@ -188,7 +188,8 @@ class ExactLikelihood:
     def _planner_rows(self, bm: torch.Tensor, field: str) -> torch.Tensor:
         """Depth ≥ 1: ``field`` (``"log_pi_h"`` or ``"q"``) of the planner's output at every
         recorded move, ``[move, action_h, theta]`` (−inf past a game's |A_H|, 0 past its
-        |Θ|); one planner call per game, over the visited states (one β) or the moves."""
+        |Θ|); one planner call per game and distinct β (one β, or one per person), over the
+        states its moves visit."""
         pk = self.packed
         AH = self._valid_a.shape[1]
         out = torch.zeros(self.num_moves, AH, self.num_thetas, dtype=self.dtype)
@@ -199,16 +200,24 @@ class ExactLikelihood:
                 continue
             planner = self.planners[k]
             g = planner.game
-            if bm.dim():  # β per move: evaluate at every move
-                st, b, pos = pk.states[idx], bm[idx], torch.arange(len(idx))
-            else:  # one β: evaluate once per visited state
-                (st, pos), b = self._uniq[gi], bm
-            # any belief will do: under the exact-path conditions Qᵈ does not depend on it
-            belief = g.prior.to(self.dtype).expand(*st.shape, g.num_thetas)
-            x = getattr(planner.evaluate(st, belief, b), field)  # [*, AH_g, AR_g, Θ_g]
-            x = x[pos, :, pk.actions_r[idx]]  # [m, AH_g, Θ_g]
-            out = out.index_put((idx[:, None, None], torch.arange(g.num_actions_h)[:, None],
-                                 torch.arange(g.num_thetas)[None, :]), x)
+            if bm.dim():  # β per move: once per distinct β (e.g. per person) and state
+                vals, which = torch.unique(bm[idx].detach(), return_inverse=True)
+                groups = [(which == j).nonzero().flatten() for j in range(len(vals))]
+            else:
+                groups = [None]
+            for sel in groups:
+                if sel is None:  # one β: evaluate once per visited state
+                    (st, pos), b, mv = self._uniq[gi], bm, idx
+                else:
+                    mv = idx[sel]
+                    st, pos = torch.unique(pk.states[mv], return_inverse=True)
+                    b = bm[mv[0]]  # the group's β (in the autograd graph)
+                # any belief will do: under the exact-path conditions Qᵈ does not depend on it
+                belief = g.prior.to(self.dtype).expand(*st.shape, g.num_thetas)
+                x = getattr(planner.evaluate(st, belief, b), field)  # [*, AH_g, AR_g, Θ_g]
+                x = x[pos, :, pk.actions_r[mv]]  # [m, AH_g, Θ_g]
+                out = out.index_put((mv[:, None, None], torch.arange(g.num_actions_h)[:, None],
+                                     torch.arange(g.num_thetas)[None, :]), x)
         return out
 
     def _log_pi_unique(self, beta: torch.Tensor) -> torch.Tensor:
@@ -230,6 +239,53 @@ class ExactLikelihood:
         ll = self.log_pi_moves(beta)
         table = torch.zeros(self.num_traces, self.num_thetas, dtype=ll.dtype)
         return table.index_add(0, self._trace_of_move, ll)
+
+    def log_marginal_derivs(self, beta: torch.Tensor, theta: torch.Tensor | None = None
+                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """log p(D_i | β_i) and its first two derivatives in b_i = log β_i, per trace, in
+        one pass without autograd (depth 0 only).
+
+        With z = β Q*(s, ·, a_R, θ) and π = softmax(z) at every move (Eq. 1 at Q⁰ = Q*),
+        d/dβ log π(a) = Q(a) − E_π[Q] and d²/dβ² log π(a) = −Var_π[Q]; summed per trace and
+        θ into ℓ_θ, ℓ_θ', ℓ_θ'', θ̂ summed out under w_θ = p(θ | D_i, β):
+        ℓ' = Σ w ℓ_θ', ℓ'' = Σ w (ℓ_θ'' + ℓ_θ'²) − ℓ'² (at the known θ̂: its own terms);
+        then d/db = β ℓ', d²/db² = β ℓ' + β² ℓ''.
+
+        Args:
+            beta: β per trace ``[trace]`` (or one β, 0-d).
+            theta: known θ̂ per trace ``[trace]`` (``None``: summed out).
+        Returns:
+            ``(value, d/db, d²/db²)``, each ``[trace]``.
+        """
+        if self.depth != 0:
+            raise FitError("log_marginal_derivs is the depth-0 likelihood's")
+        bm = self._beta_moves(beta)  # [move]
+        q = self._q_rows[self._row_of_move]  # [move, AH, Θ] (0 past a game's |A_H|)
+        logits = (bm[:, None, None] * q).masked_fill(~self._valid_a[..., None], -math.inf)
+        logp = torch.log_softmax(logits, 1)
+        p = logp.exp()
+        e1 = (p * q).sum(1)  # E_π[Q]  [move, Θ]
+        e2 = (p * q * q).sum(1)
+        a = self.packed.actions_h[:, None, None].expand(q.shape[0], 1, q.shape[2])
+        lp_a, q_a = logp.gather(1, a).squeeze(1), q.gather(1, a).squeeze(1)
+        n, TH = self.num_traces, self.num_thetas
+        tr = self._trace_of_move
+
+        def per_trace(x):
+            return torch.zeros(n, TH, dtype=x.dtype).index_add(0, tr, x)
+
+        t0, t1, t2 = per_trace(lp_a), per_trace(q_a - e1), per_trace(e1 * e1 - e2)
+        joint = t0 + self.log_prior
+        if theta is not None:
+            w = torch.nn.functional.one_hot(theta, TH).to(joint.dtype)
+            value = joint.gather(-1, theta[:, None]).squeeze(-1)
+        else:
+            w = torch.softmax(joint, -1)
+            value = torch.logsumexp(joint, -1)
+        d1 = (w * t1).sum(-1)
+        d2 = (w * (t2 + t1 * t1)).sum(-1) - d1 * d1
+        b = torch.as_tensor(beta, dtype=self.dtype).expand(n)
+        return value, b * d1, b * d1 + b * b * d2
 
     def log_marginal(self, table: torch.Tensor, theta: torch.Tensor | None = None
                      ) -> torch.Tensor:

@@ -660,6 +660,10 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                    num_draws, seed, progress) -> _Posterior:
     """MAP (AutoDelta, then the Laplace approximation on the unconstrained latents) or
     SVI (AutoNormal) on the enumerated Pyro model."""
+    from . import hierarchical
+
+    if method == "map" and hierarchical.applies(model):
+        return _fit_per_person_map(model, g, num_draws=num_draws, progress=progress)
     steps = num_steps or (100 if method == "map" else 400)
     v0 = _exact_newton_start(model) if method == "map" else None
     if v0 is not None:  # the exact one-β objective: Newton's mode, no Adam needed
@@ -669,6 +673,11 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                                        progress=progress)
     diag: dict = {"elbo_final": elbo[-1] if elbo else None}
     notes: list[str] = []
+    if method == "map" and model.per_person:
+        notes.append("per-person MAP by Adam on the joint mode in the non-centred "
+                     "coordinates (the likelihood needs the planner or the tracker): the "
+                     "population location exp(m) is poorly determined there; the "
+                     "per-person β are the reliable part (docs/datasets.md)")
     if method == "map":
         v_hat, v, cov = _laplace(model, v0, notes)
         draws_u = _mvn_draws(v.double(), cov.double(), num_draws, g)
@@ -689,6 +698,47 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
     return _Posterior(point=point, mean=mean, lo=lo, hi=hi, draws_u=draws_u,
                       theta_post=theta_post, point_trace=point_trace, v_point=v_hat,
                       diag=diag, notes=notes, elbo=elbo)
+
+
+def _fit_per_person_map(model: BetaModel, g: torch.Generator, *, num_draws: int,
+                        progress) -> _Posterior:
+    """Per-person β (deterministic likelihood): the population (m, log s) at the mode of
+    its marginal posterior with the people integrated out by Laplace, each person's β at
+    her conditional mode given it; draws from the Laplace approximations
+    (:mod:`.hierarchical`, where the module docstring says why not the joint mode)."""
+    from .hierarchical import fit_population
+
+    fit = fit_population(model, progress=progress)
+    notes: list[str] = []
+    dtype = model.game.dtype
+    v = fit.v.double()
+    cov = fit.cov
+    if cov is None:
+        notes.append("the marginal posterior of the population (m, log s) is not concave at "
+                     "its mode; its interval falls back to the prior's spread")
+        cov = torch.diag(torch.tensor([model.prior_scale ** 2, 1.0], dtype=torch.float64))
+    if not fit.converged:
+        notes.append("Newton's method on the population (m, log s) did not converge")
+    ms = _mvn_draws(v, cov, num_draws, g)  # [draw, 2]: m, log s
+    s = ms[:, 1].exp()
+    mean, sd = fit.person_posterior(ms[:, 0], s)
+    b = mean + sd * torch.randn(mean.shape, generator=g, dtype=torch.float64)
+    draws_u = torch.cat([ms, (b - ms[:, :1]) / s[:, None]], 1)  # (m, log s, z)
+    s_hat = math.exp(float(v[1]))
+    v_hat = torch.cat([v, (fit.b.double() - v[0]) / s_hat]).to(dtype)
+    point_trace = fit.b.exp()[model.person_index].to(dtype)
+    diag = {"per_person_fit": "empirical Bayes: (m, log s) at the mode of their marginal "
+                              "posterior, the people integrated out by Laplace",
+            "laplace_sd": cov.diagonal().sqrt().tolist(), "population_newton_steps": fit.steps,
+            "log_beta_scale": s_hat}
+    # θ̂ at the point estimate; no importance-sampling ESS: with 2 + P latents it is not
+    # informative from a few dozen draws (and would cost 2 likelihoods per draw)
+    with torch.no_grad():
+        theta_post = model.theta_posterior(model.log_lik_table(point_trace))
+    _, mean_b, lo, hi = _interval_normal(float(v[0]), math.sqrt(float(cov[0, 0])))
+    return _Posterior(point=math.exp(float(v[0])), mean=mean_b, lo=lo, hi=hi,
+                      draws_u=draws_u, theta_post=theta_post, point_trace=point_trace,
+                      v_point=v_hat, diag=diag, notes=notes)
 
 
 def _exact_newton_start(model: BetaModel):

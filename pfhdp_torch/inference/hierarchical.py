@@ -1,0 +1,312 @@
+"""The per-person β fit of the hierarchical prior by empirical Bayes with Laplace
+integration over the people (docs/model.md §7, docs/datasets.md).
+
+The model (:class:`~.model.BetaModel`, ``per_person=True``), with b_p = log β_p:
+
+    b_p = m + s · z_p,  z_p ~ N(0, 1),  m ~ N(μ₀, σ₀),  s ~ HalfNormal(τ),
+    p(D | b) = Π_p exp(ℓ_p(b_p)),  ℓ_p(b) = Σ_{traces i of p} log p(D_i | β = e^b).
+
+**Why not the joint mode.** In the centred coordinates (m, s, b) the joint density is
+unbounded as s → 0 with every b_p = m (the funnel), so its "mode" is degenerate. In the
+non-centred coordinates (m, s, z) the mode exists, but it is a property of those
+coordinates: the density of z carries the Jacobian s^P of b → z, which pushes s up (with
+150 people it sits near 2 where the people's spread is 0.3), and m then lies on a long,
+flat ridge m + s z_p = b_p along which Adam does not converge (exp(m) = 1.12 for a
+population median of 2).
+
+**What this fits instead.** The mode of the marginal posterior of the population
+parameters, the people integrated out:
+
+    p(m, s | D) ∝ p(m) p(s) Π_p ∫ exp(ℓ_p(b)) N(b | m, s²) db,
+
+each one-dimensional integral by Laplace's method at the person's conditional mode
+b̂_p(m, s) = argmax_b f_p(b), f_p(b) = ℓ_p(b) − (b − m)² / (2 s²):
+
+    ∫ exp(ℓ_p(b)) N(b | m, s²) db ≈ exp(f_p(b̂_p)) / (s √H_p),  H_p = −f_p''(b̂_p).
+
+This is well defined (the Laplace marginal is bounded in s as s → 0: the term −log s is
+offset by −½ log H_p ≈ log s), matches the exact marginal to O(1/n_p) for a person with
+n_p moves (checked by quadrature in the tests), and needs one-dimensional Newton steps
+per person — vectorised over people: each costs one likelihood gradient with a β per
+trace, ℓ_p's second derivative by central differences of gradients (the Hessian in b is
+diagonal: people are independent given β). (m, log s) is found by Newton's method on the
+log marginal (derivatives by central differences, 2-D), its posterior approximated by a
+Gaussian (Laplace) there; given (m, s) each b_p's posterior is approximated by the
+Gaussian N(μ̃_p, 1/(λ_p + s⁻²)) of the person's likelihood curvature λ_p = −ℓ_p''(b̂_p)
+at her mode and the population prior (the draws of the fit).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .likelihood import group_log_likelihood
+from .model import BetaModel
+
+__all__ = ["PersonLikelihood", "applies", "PopulationFit", "conditional_modes", "fit_population",
+           "person_log_lik", "population_log_marginal"]
+
+def applies(model: BetaModel) -> bool:
+    """True where this fit is used: a per-person model on the exact depth-0 likelihood
+    (ℓ_p and its derivatives in closed form, in float64). Elsewhere each derivative would
+    cost a planner (and tracker) run in the game's float32, too slow and too coarse for
+    the central differences here; those fits keep Adam on the joint mode."""
+    lik = getattr(model, "lik", None)
+    return bool(model.per_person and not model.share_beta and lik is not None
+                and lik.depth == 0)
+
+
+class PersonLikelihood:
+    """ℓ_p(b_p) for every person as a function of b ``[person]``, with the finite-difference
+    step and tolerances of its floating type.
+
+    On the exact depth-0 path the per-trace tables are rebuilt in float64 (a maze game is
+    float32; Newton's method and the central differences below need the precision);
+    otherwise the model's own dtype is used, with steps and tolerances scaled to it.
+    """
+
+    def __init__(self, model: BetaModel):
+        self.person_index = model.person_index
+        self.num_persons = len(model.person_names)
+        lik = getattr(model, "lik", None)
+        if lik is not None and lik.depth == 0 and lik.dtype != torch.float64:
+            from .exact import ExactLikelihood
+
+            lik = ExactLikelihood(model.traces, depth=0, dtype=torch.float64)
+        theta = model.theta if model.theta_known else None
+        self._analytic = None
+        if lik is not None and lik.depth == 0:  # value and derivatives in one pass
+            self._per_trace = lambda beta: lik.log_marginal(lik.log_lik_table(beta), theta)
+            self._analytic = lambda beta: lik.log_marginal_derivs(beta, theta)
+            self.dtype = lik.dtype
+        else:
+            self._per_trace = lambda beta: group_log_likelihood(model, beta, seed=0)
+            self.dtype = model.game.dtype
+        double = self.dtype == torch.float64
+        self.h = 1e-3 if double else 1e-2  # central-difference step in b and (m, log s)
+        self.tol = 1e-10 if double else 1e-5  # Newton's stopping step in b
+        self.outer_tol = 1e-5 if double else 1e-4  # … and in (m, log s)
+        self.slack = 4 * torch.finfo(self.dtype).eps  # relative round-off of f
+
+    def __call__(self, b: torch.Tensor) -> torch.Tensor:
+        """ℓ_p(b_p) = Σ_{traces of p} log p(D_i | β = e^{b_p}) (θ̂ summed out), float64
+        ``[person]``; ``b`` ``[person]`` (in the autograd graph of ``b``)."""
+        per_trace = self._per_trace(b.to(self.dtype).exp()[self.person_index]).double()
+        out = torch.zeros(self.num_persons, dtype=torch.float64)
+        return out.index_add(0, self.person_index, per_trace)
+
+    def grad(self, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(ℓ_p(b_p), ℓ_p'(b_p)), each ``[person]``: one backward pass (the people are
+        independent, so the gradient of Σ_p ℓ_p is each person's derivative)."""
+        x = b.detach().clone().requires_grad_(True)
+        ll = self(x)
+        (g,) = torch.autograd.grad(ll.sum(), x)
+        return ll.detach(), g
+
+    def derivs(self, b: torch.Tensor):
+        """(ℓ_p, ℓ_p', ℓ_p'') at ``b`` ``[person]``: in closed form on the exact depth-0
+        path (:meth:`~.exact.ExactLikelihood.log_marginal_derivs`), else ℓ' by autograd
+        and ℓ'' by central differences of ℓ' (error O(h²))."""
+        if self._analytic is not None:
+            with torch.no_grad():
+                parts = self._analytic(b.detach().to(self.dtype).exp()[self.person_index])
+            out = []
+            for x in parts:
+                out.append(torch.zeros(self.num_persons, dtype=torch.float64).index_add(
+                    0, self.person_index, x.double()))
+            return tuple(out)
+        ll, g = self.grad(b)
+        _, gp = self.grad(b + self.h)
+        _, gm = self.grad(b - self.h)
+        return ll, g, (gp - gm) / (2 * self.h)
+
+
+def person_log_lik(model: BetaModel, b: torch.Tensor) -> torch.Tensor:
+    """ℓ_p(b_p) ``[person]`` (float64) for ``b`` ``[person]`` (see :class:`PersonLikelihood`)."""
+    return PersonLikelihood(model)(b)
+
+
+def conditional_modes(lik: PersonLikelihood, m: float, s: float, b0: torch.Tensor, *,
+                      steps: int = 50):
+    """b̂_p(m, s) = argmax_b ℓ_p(b) − (b − m)²/(2 s²) for every person by Newton's method
+    (vectorised; a step that lowers a person's f_p is halved for that person).
+
+    Returns:
+        ``(b̂ [person], ℓ_p(b̂), ℓ_p'(b̂), ℓ_p''(b̂))``, float64.
+    """
+    inv = 1.0 / (s * s)
+    b = b0.detach().double().clone()
+    ll, g, h = lik.derivs(b)
+    f = ll - 0.5 * inv * (b - m) ** 2
+    for _ in range(steps):
+        fg = g - inv * (b - m)
+        fh = h - inv
+        # Newton where f_p is concave at b_p, else a step of the prior's scale (s² f')
+        step = torch.where(fh < 0, -fg / fh.clamp(max=-1e-300), fg / inv).clamp(-1.0, 1.0)
+        for _ in range(30):  # the derivatives at the new point also check it
+            ll_n, g_n, h_n = lik.derivs(b + step)
+            f_n = ll_n - 0.5 * inv * (b + step - m) ** 2
+            worse = ~(f_n >= f - lik.slack * f.abs())
+            if not bool(worse.any()):
+                break
+            step = torch.where(worse, step / 2, step)
+        b, ll, g, h, f = b + step, ll_n, g_n, h_n, f_n
+        if float(step.abs().max()) < lik.tol:
+            break
+    return b, ll, g, h
+
+
+#: nodes of the adaptive Gauss–Hermite rule per person (1 would be Laplace's method)
+QUADRATURE_NODES = 5
+
+
+def population_log_marginal(lik: PersonLikelihood, model: BetaModel, m: float,
+                            log_s: float, b0: torch.Tensor, *, nodes: int | None = None):
+    """log p(m, log s | D) up to a constant, each person integrated out by adaptive
+    Gauss–Hermite quadrature at her conditional mode (module docstring), in the
+    coordinates (m, log s) (the Jacobian s included):
+
+        log ∫ e^{f_p(b)} db ≈ log(√2 σ_p) + log Σ_k w_k e^{x_k²} e^{f_p(b̂_p + √2 σ_p x_k)},
+        f_p(b) = ℓ_p(b) + log N(b | m, s²),  σ_p = H_p^{-1/2}
+
+    (x_k, w_k the Gauss–Hermite nodes and weights; one node is Laplace's method).
+
+    Returns:
+        ``(value, b̂ [person], ℓ_p'' at b̂ [person])``.
+    """
+    import numpy as np
+
+    f64 = torch.float64
+    s = math.exp(log_s)
+    b, ll, _, h = conditional_modes(lik, m, s, b0)
+    H = (-h + 1.0 / (s * s)).clamp_min(1e-300)  # −f_p''(b̂_p)
+    sig = H.rsqrt()
+    x, w = (torch.tensor(a, dtype=f64) for a in np.polynomial.hermite.hermgauss(
+        nodes or QUADRATURE_NODES))
+
+    def f(bb, llb):
+        return llb - 0.5 * (bb - m) ** 2 / (s * s) - log_s - 0.5 * math.log(2 * math.pi)
+
+    terms = []
+    with torch.no_grad():
+        for xk, wk in zip(x.tolist(), w.tolist()):
+            bk = b + math.sqrt(2.0) * sig * xk
+            llk = ll if xk == 0.0 else lik(bk)
+            terms.append(math.log(wk) + xk * xk + f(bk, llk))
+    per = (math.sqrt(2.0) * sig).log() + torch.logsumexp(torch.stack(terms), 0)
+    prior_m = torch.distributions.Normal(torch.tensor(model.prior_loc, dtype=f64),
+                                         model.prior_scale).log_prob(torch.tensor(m, dtype=f64))
+    prior_s = torch.distributions.HalfNormal(torch.tensor(model.hyper_scale, dtype=f64)
+                                             ).log_prob(torch.tensor(s, dtype=f64))
+    return float(per.sum() + prior_m + prior_s) + log_s, b, h
+
+
+@dataclass
+class PopulationFit:
+    """What :func:`fit_population` found.
+
+    Attributes:
+        v: the mode (m̂, log ŝ) ``[2]``; cov: the Laplace covariance of (m, log s) ``[2, 2]``
+            (``None`` if the log marginal is not concave there).
+        b: b̂_p(m̂, ŝ) ``[person]``; curvature: λ_p = −ℓ_p''(b̂_p) ``[person]``;
+        grad: ℓ_p'(b̂_p) ``[person]``; evaluations: likelihood gradients computed;
+        converged: Newton's method on (m, log s) stopped at a maximum.
+    """
+
+    v: torch.Tensor
+    cov: torch.Tensor | None
+    b: torch.Tensor
+    curvature: torch.Tensor
+    grad: torch.Tensor
+    steps: int
+    converged: bool
+
+    def person_posterior(self, m: torch.Tensor, s: torch.Tensor):
+        """The Gaussian approximation of b_p | m, s, D: the person's likelihood as the
+        Gaussian N(μ_p, 1/λ_p) at her mode (μ_p = b̂_p + ℓ_p'/λ_p) times N(m, s²).
+
+        Args:
+            m, s: ``[draw]``.
+        Returns:
+            ``(mean [draw, person], sd [draw, person])``.
+        """
+        lam = self.curvature.clamp_min(0.0)  # a non-concave likelihood adds no information
+        mu = self.b + torch.where(lam > 0, self.grad / lam.clamp_min(1e-300), 0.0)
+        prec = lam + 1.0 / (s[:, None] ** 2)
+        mean = (lam * mu + m[:, None] / s[:, None] ** 2) / prec
+        return mean, prec.rsqrt()
+
+
+def fit_population(model: BetaModel, *, steps: int = 30, progress=None) -> PopulationFit:
+    """The mode of p(m, log s | D) (people integrated out by Laplace) by Newton's method
+    with central-difference derivatives, and its Laplace covariance.
+
+    Starts from each person's own mode under the prior N(μ₀, σ₀): m their mean, s their
+    spread (at least τ/20)."""
+    lik = PersonLikelihood(model)
+    P = lik.num_persons
+    b0 = torch.full((P,), float(model.prior_loc), dtype=torch.float64)
+    b_ind, *_ = conditional_modes(lik, model.prior_loc, model.prior_scale, b0)
+    m = float(b_ind.mean())
+    spread = float(b_ind.std()) if P > 1 else 0.0
+    u = math.log(max(spread, 0.05 * model.hyper_scale))
+    cache = {"b": b_ind}
+
+    def L(m_, u_):
+        val, b, _ = population_log_marginal(lik, model, m_, u_, cache["b"])
+        return val, b
+
+    v = torch.tensor([m, u], dtype=torch.float64)
+    f0, cache["b"] = L(m, u)
+    converged = False
+    k = 0
+    for k in range(1, steps + 1):
+        g, H = _grad_hess_2d(L, v, f0, lik.h)
+        try:
+            torch.linalg.cholesky(-H)
+            step = torch.linalg.solve(-H, g)
+        except RuntimeError:  # not concave here: a gradient step
+            step = g / max(float(g.abs().max()), 1.0)
+        step = step.clamp(-1.0, 1.0)
+        for _ in range(30):
+            f_new, b_new = L(float(v[0] + step[0]), float(v[1] + step[1]))
+            if f_new >= f0 - lik.slack * abs(f0):
+                break
+            step = step / 2
+        v = v + step
+        f0, cache["b"] = f_new, b_new
+        if progress is not None:
+            progress(k, steps, -f0)
+        if float(step.abs().max()) < lik.outer_tol:
+            converged = True  # (the curvature of the last step is the mode's, to O(step))
+            break
+    else:
+        g, H = _grad_hess_2d(L, v, f0, lik.h)
+    cov = None
+    try:
+        torch.linalg.cholesky(-H)
+        cov = torch.linalg.inv(-H)
+    except RuntimeError:
+        converged = False
+    s = math.exp(float(v[1]))
+    b, _, grad, h = conditional_modes(lik, float(v[0]), s, cache["b"])
+    return PopulationFit(v=v, cov=cov, b=b, curvature=-h, grad=grad, steps=k,
+                         converged=converged)
+
+
+def _grad_hess_2d(L, v: torch.Tensor, f0: float, h: float):
+    """Gradient and Hessian of ``L(x, y)[0]`` at ``v`` by central differences (9 points)."""
+    x, y = float(v[0]), float(v[1])
+    f = {}
+    for i in (-1, 0, 1):
+        for j in (-1, 0, 1):
+            f[i, j] = f0 if i == j == 0 else L(x + i * h, y + j * h)[0]
+    g = torch.tensor([(f[1, 0] - f[-1, 0]) / (2 * h), (f[0, 1] - f[0, -1]) / (2 * h)],
+                     dtype=torch.float64)
+    hxx = (f[1, 0] - 2 * f0 + f[-1, 0]) / h ** 2
+    hyy = (f[0, 1] - 2 * f0 + f[0, -1]) / h ** 2
+    hxy = (f[1, 1] - f[1, -1] - f[-1, 1] + f[-1, -1]) / (4 * h * h)
+    return g, torch.tensor([[hxx, hxy], [hxy, hyy]], dtype=torch.float64)
