@@ -4,6 +4,7 @@ sparse validation, and errors that name the file."""
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
@@ -209,3 +210,89 @@ def test_bad_fast_step_lines_are_reported_at_their_line(tmp_path, line, field, m
     with pytest.raises(TraceFileError) as err:
         read_traces(f, models=GAMES)
     assert f"bad.jsonl:3: {field}: " in str(err.value) and message in str(err.value)
+
+
+# ====================================================== tracker fits over several games
+@pytest.fixture(scope="module")
+def two_chefworlds(tmp_path_factory):
+    """Simulated traces of two ChefWorld games (|Θ| > 1, a robot with several actions,
+    depth 1: the likelihood needs the tracker), each in its own file."""
+    from pfhdp_torch.cli import main
+
+    d = tmp_path_factory.mktemp("two-chef")
+    files = []
+    for name, seeds, start in (("chefworld-4x3", "3", "0"), ("chefworld-6x4", "2", "100")):
+        f = d / f"{name}.jsonl"  # trace names seed-N: distinct seeds across the files
+        assert main(["simulate", name, "--steps", "25", "--seeds", seeds, "--seed-start",
+                     start, "--out", str(d / f"sim-{name}"), "--traces", str(f),
+                     "--no-progress"]) == 0
+        files.append(f)
+    (d / "models").mkdir()
+    return d, files
+
+
+def test_tracker_likelihood_over_games_is_the_sum_of_single_game_likelihoods(two_chefworlds):
+    from pfhdp_torch import trace_log_likelihood
+    from pfhdp_torch.inference import build_beta_model, load_dataset
+    from pfhdp_torch.inference.exact import exact_path_applies
+    from pfhdp_torch.inference.model import MultiGameBetaModel
+
+    d, files = two_chefworlds
+    data = load_dataset(files, models_dir=d / "models")
+    ts, cfgs = data.traces, data.configs
+    assert list(ts.games) == ["chefworld-4x3", "chefworld-6x4"]
+    assert not exact_path_applies(ts.games, 1)
+    model = build_beta_model(ts, cfgs)
+    assert isinstance(model, MultiGameBetaModel)
+    groups = ts.by_game()
+    for beta in (0.7, 2.0):
+        total = trace_log_likelihood(ts, cfgs, beta)
+        parts = [trace_log_likelihood(groups[k], cfgs[k], beta) for k in groups]
+        torch.testing.assert_close(total, sum(parts))
+        # per trace: each game's own table, in the set's order
+        tab = model.log_lik_table(beta)
+        for k, sub in groups.items():
+            idx = model.index[k]
+            own = build_beta_model(sub, cfgs[k]).log_lik_table(beta)
+            torch.testing.assert_close(tab[idx, : own.shape[1]], own)
+    # a β per trace reaches each game's part at its traces
+    bt = torch.linspace(0.5, 3.0, len(ts), dtype=ts.games["chefworld-4x3"].dtype)
+    per = model.log_marginal(model.log_lik_table(bt))
+    for k, sub in groups.items():
+        own = build_beta_model(sub, cfgs[k])
+        idx = model.index[k]
+        torch.testing.assert_close(per[idx], own.log_marginal(own.log_lik_table(bt[idx])))
+
+
+def test_cli_fit_beta_over_two_tracker_games(two_chefworlds, capsys):
+    from pfhdp_torch.cli import main
+
+    d, files = two_chefworlds
+    out = d / "fit"
+    rc = main(["fit-beta", *map(str, files), "--models", str(d / "models"), "--method", "grid",
+               "--grid-size", "21", "--out", str(out), "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    fit = json.loads((out / "fit.json").read_text())
+    assert fit["beta_lo"] < fit["beta"] < fit["beta_hi"]
+    assert fit["beta_lo"] < 1.0 < fit["beta_hi"]  # simulated with the model files' β = 1
+    assert set(fit["theta_posterior"]) == {"seed-0", "seed-1", "seed-2", "seed-100",
+                                           "seed-101"}
+    assert (out / "fitted-model-chefworld-4x3.toml").is_file()
+    assert (out / "fitted-model-chefworld-6x4.toml").is_file()
+    assert "2 games" in capsys.readouterr().out
+
+
+def test_map_fits_over_two_tracker_games_run(two_chefworlds):
+    """MAP over the summed model (Adam on the factor, then Newton and Laplace), one β and
+    one per person (people spanning games)."""
+    from pfhdp_torch.inference import fit_beta, load_dataset
+
+    d, files = two_chefworlds
+    data = load_dataset(files, models_dir=d / "models")
+    one = fit_beta(data.traces, data.configs, method="map", num_steps=30)
+    assert one.beta_lo < one.beta < one.beta_hi and one.theta_posterior.shape == (5, 6)
+    assert (one.theta_posterior[:3, 4:] == 0).all()  # chefworld-4x3 has 4 preferences
+    torch.testing.assert_close(one.theta_posterior.sum(-1), torch.ones(5))
+    pp = fit_beta(data.traces, data.configs, method="map", per_person=True, num_steps=30)
+    assert set(pp.person_beta) == {f"trace:seed-{s}" for s in (0, 1, 2, 100, 101)}
+    assert all(math.isfinite(v["beta"]) for v in pp.person_beta.values())

@@ -255,8 +255,9 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
 
     When nothing in the likelihood depends on the human's tracker (depth 0, |Θ| = 1 or a
     one-action robot) the model is an :class:`~.exact.ExactBetaModel`: no tracker, moves
-    packed over every game of the traces (``cfg`` may then map each game to its model
-    file)."""
+    packed over every game of the traces. Otherwise, for traces of several games (``cfg``
+    mapping each game to its model file), a :class:`~.model.MultiGameBetaModel`: each
+    game's own model on its traces, their log-likelihoods summed."""
     from .exact import build_exact_model
 
     exact = build_exact_model(traces, cfg, theta_known=theta_known, per_person=per_person,
@@ -264,9 +265,11 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                               prior_scale=prior_scale)
     if exact is not None:
         return exact
-    if not isinstance(cfg, ModelConfig):
-        raise FitError("traces of several games can be fitted together only when the "
-                       "likelihood needs no tracker (depth 0, |Θ| = 1 or a one-action robot)")
+    if not isinstance(cfg, ModelConfig):  # several games: one model per game, summed
+        return _build_multi_game(traces, cfg, theta_known=theta_known, per_person=per_person,
+                                 share_beta=share_beta, prior_loc=prior_loc,
+                                 prior_scale=prior_scale, num_particles=num_particles,
+                                 tracker=tracker, seed=seed)
     game = traces.game
     depth_h = cfg.human.depth
     depth_r = _uniform(traces, "robot", "depth", cfg.robot_depth)
@@ -298,6 +301,31 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
     return BetaModel(traces, plan_h, robot, tracker=tracker, beta_r=beta_r,
                      theta_known=theta_known, per_person=per_person, share_beta=share_beta,
                      prior_loc=prior_loc, prior_scale=prior_scale)
+
+
+def _build_multi_game(traces: TraceSet, cfg, *, theta_known, per_person, share_beta,
+                      prior_loc, prior_scale, num_particles, tracker, seed):
+    """A :class:`~.model.MultiGameBetaModel` over traces of several games whose likelihood
+    needs the tracker: each game's :func:`build_beta_model` (its own model file's planner,
+    robot and tracker settings) on its traces, one β (or one per person) across them."""
+    from .datasets import common_setting
+    from .model import MultiGameBetaModel
+
+    configs = dict(cfg)
+    missing = [k for k in traces.games if k not in configs]
+    if missing:
+        raise FitError(f"no model file for game(s) {missing[:5]} of the traces")
+    used = {k: configs[k] for k in traces.games}
+    depth = common_setting(used, "human", "depth")  # one human model for every game
+    common_setting(used, "human", "robot_model")
+    parts = {k: build_beta_model(sub, configs[k], theta_known=theta_known,
+                                 share_beta=share_beta, prior_loc=prior_loc,
+                                 prior_scale=prior_scale, num_particles=num_particles,
+                                 tracker=tracker, seed=seed)
+             for k, sub in traces.by_game().items()}
+    return MultiGameBetaModel(traces, parts, depth=depth, theta_known=theta_known,
+                              per_person=per_person, share_beta=share_beta,
+                              prior_loc=prior_loc, prior_scale=prior_scale)
 
 
 # ------------------------------------------------------------------ fitting
@@ -340,7 +368,8 @@ def _optimise(model: BetaModel, guide, *, num_steps: int, lr: float, progress) -
     # θ̂ is summed out exactly by TraceEnum_ELBO; observed (theta_known) nothing is left to
     # enumerate and the plain ELBO is the same objective
     # (the exact model sums θ̂ out inside its factor: nothing to enumerate either)
-    plain = model.theta_known or getattr(model, "lik", None) is not None
+    plain = (model.theta_known or getattr(model, "lik", None) is not None
+             or getattr(model, "factor_only", False))
     elbo = Trace_ELBO() if plain else TraceEnum_ELBO(max_plate_nesting=2)
     optim = ClippedAdam({"lr": lr, "lrd": 0.02 ** (1 / max(num_steps, 1)), "clip_norm": 10.0})
     svi = SVI(model, guide, optim, elbo)
@@ -549,8 +578,12 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
             chains (run one after the other).
 
     ``traces`` may span several games (each trace's ``model``); ``cfg`` is then
-    ``{game key: ModelConfig}`` and the likelihood must need no tracker (depth 0,
-    |Θ| = 1 or a one-action robot): one likelihood, one posterior across the games.
+    ``{game key: ModelConfig}``: one likelihood, one posterior across the games — the
+    exact tracker-free one when no game needs the tracker (depth 0, |Θ| = 1 or a
+    one-action robot), else the sum of each game's tracker likelihood
+    (:class:`~.model.MultiGameBetaModel`). With ``per_person`` and ``method="map"`` on the
+    exact depth-0 path the population (m, log s) is fitted by empirical Bayes
+    (:mod:`.hierarchical`).
     Returns:
         :class:`FitResult`.
     """

@@ -39,7 +39,7 @@ from .traces import TraceSet
 if TYPE_CHECKING:  # Pyro and the robot load only where the model is run
     from ..robot import BayesianRobot
 
-__all__ = ["BetaModel", "TrackerSettings", "human_log_lik"]
+__all__ = ["BetaModel", "MultiGameBetaModel", "TrackerSettings", "human_log_lik"]
 
 
 def human_log_lik(planner: BeliefSpacePlanner, states: torch.Tensor, belief_h: torch.Tensor,
@@ -277,3 +277,144 @@ class BetaModel:
                 logits = Vindex(lp)[..., theta, :]  # [(Θ,) trace, time, AH]
                 pyro.sample("a_H", dist.Categorical(logits=logits).mask(self.mask),
                             obs=self.actions_h)  # Eq. 1
+
+
+class MultiGameBetaModel(BetaModel):
+    """One likelihood over traces of several games, each of whose likelihood may need the
+    human's tracker: the sum over games of each game's :class:`BetaModel` (its own planner,
+    robot settings and tracker run),
+
+        log p(D | β) = Σ_games Σ_{traces i of the game} log p(D_i | β),
+
+    with one β (or one per person, people spanning games) and the same priors and latent
+    sites as :class:`BetaModel` (:meth:`sample_beta`). θ̂ is summed out exactly per trace
+    under its game's prior (θ columns past a game's |Θ| have prior 0), so the Pyro model is
+    one ``pyro.factor``.
+
+    Args:
+        traces: the whole set (trace order of the fit).
+        parts: ``{game key: BetaModel}`` over ``traces.by_game()[key]`` (same trace order
+            within a game).
+        depth: the human's depth (the same in every game).
+        theta_known, per_person, share_beta, prior_loc, prior_scale, hyper_scale: as for
+            :class:`BetaModel`.
+    """
+
+    factor_only = True  # the likelihood enters as a factor: nothing to enumerate
+
+    def __init__(self, traces: TraceSet, parts: dict, *, depth: int, theta_known: bool = False,
+                 per_person: bool = False, share_beta: bool = False, prior_loc: float = 0.0,
+                 prior_scale: float = 1.0, hyper_scale: float = 1.0):
+        from types import SimpleNamespace
+
+        for name, v in (("prior_scale", prior_scale), ("hyper_scale", hyper_scale)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        self.traces, self.parts = traces, dict(parts)
+        self.games = traces.games
+        first = next(iter(self.parts.values()))
+        self.game = first.game  # dtype; the game of each trace is games[game_keys[i]]
+        self.planner = SimpleNamespace(depth=depth)
+        self.robot = None
+        self.settings = first.settings
+        rows: dict[str, list[int]] = {}
+        for i, k in enumerate(traces.game_keys):
+            rows.setdefault(k, []).append(i)
+        self.index = {k: torch.tensor(rows[k], dtype=torch.long) for k in self.parts}
+        self.num_traces = len(traces)
+        self.num_steps = int(traces.lengths.max())
+        self.num_thetas = TH = max(g.num_thetas for g in self.games.values())
+        theta = traces.thetas()
+        if theta_known and bool((theta < 0).any()):
+            missing = [traces.ids[i] for i in (theta < 0).nonzero().flatten().tolist()]
+            raise ValueError(f"theta_known needs θ̂ for every trace; missing for {missing[:5]}")
+        self.theta_known, self.theta = theta_known, theta
+        self.per_person = per_person
+        self.person_names, self.person_index = traces.persons()
+        self.share_beta = share_beta
+        self.prior_loc, self.prior_scale, self.hyper_scale = prior_loc, prior_scale, hyper_scale
+        dtype = self.game.dtype
+        self.log_prior = torch.full((self.num_traces, TH), -math.inf, dtype=dtype)
+        self.beta_r = torch.empty(self.num_traces, dtype=dtype)
+        for k, part in self.parts.items():
+            g = self.games[k]
+            self.log_prior[self.index[k], : g.num_thetas] = g.prior.to(dtype).log()
+            self.beta_r[self.index[k]] = part.beta_r.to(dtype)
+        self._padded = None
+
+    # the padded layout of the whole set (exports, diagnostics)
+    def _pad(self):
+        if self._padded is None:
+            self._padded = self.traces.padded()
+        return self._padded
+
+    states = property(lambda self: self._pad()[0])
+    actions_r = property(lambda self: self._pad()[1])
+    actions_h = property(lambda self: self._pad()[2])
+    mask = property(lambda self: self._pad()[3])
+
+    @property
+    def _generation(self) -> int:
+        return next(iter(self.parts.values()))._generation
+
+    @_generation.setter
+    def _generation(self, value: int) -> None:
+        for part in self.parts.values():
+            part._generation = value
+
+    @property
+    def tracker_ess(self):
+        """The tracker's ESS ``[trace, time]`` (NaN where a game runs no tracker)."""
+        out = torch.full((self.num_traces, self.num_steps), math.nan, dtype=self.game.dtype)
+        for k, part in self.parts.items():
+            ess = getattr(part, "tracker_ess", None)
+            if ess is not None:
+                out[self.index[k], : ess.shape[1]] = ess.to(out.dtype)
+        return out
+
+    def _beta_of(self, beta_trace, k: str):
+        if isinstance(beta_trace, torch.Tensor) and beta_trace.dim() == 1:
+            return beta_trace[self.index[k]]
+        return beta_trace
+
+    def log_lik_table(self, beta_trace, *, seed: int | None = None) -> torch.Tensor:
+        """log p(D_i | θ, β) ``[trace, theta]`` (0 past a game's |Θ|): each game's table."""
+        out = torch.zeros(self.num_traces, self.num_thetas, dtype=self.game.dtype)
+        for k, part in self.parts.items():
+            tab = part.log_lik_table(self._beta_of(beta_trace, k), seed=seed)
+            out = out.index_put((self.index[k][:, None], torch.arange(tab.shape[1])[None, :]),
+                                tab.to(out.dtype))
+        return out
+
+    def log_marginal(self, table: torch.Tensor) -> torch.Tensor:
+        joint = table + self.log_prior.to(table.dtype)
+        if self.theta_known:
+            return joint.gather(-1, self.theta[:, None]).squeeze(-1)
+        return torch.logsumexp(joint, -1)
+
+    def theta_posterior(self, table: torch.Tensor) -> torch.Tensor:
+        if self.theta_known:
+            return torch.nn.functional.one_hot(self.theta, self.num_thetas).to(table.dtype)
+        return torch.softmax(table + self.log_prior.to(table.dtype), -1)
+
+    def all_optimal(self, beta_trace) -> tuple[bool, float]:
+        """Every game's all-optimal check (``fit._all_optimal``), the fraction over moves."""
+        from .fit import _all_optimal
+
+        flags, optimal, moves = [], 0.0, 0
+        for k, part in self.parts.items():
+            flag, frac = _all_optimal(part, self._beta_of(beta_trace, k))
+            n = int(self.traces.lengths[self.index[k]].sum())
+            flags.append(flag)
+            optimal += frac * n
+            moves += n
+        return all(flags), optimal / max(moves, 1)
+
+    def track(self, beta_r, *, seed=None):
+        raise NotImplementedError("each game's part runs its own tracker (parts[key].track)")
+
+    def __call__(self):
+        import pyro
+
+        beta_trace = self.sample_beta()
+        pyro.factor("traces", self.log_marginal(self.log_lik_table(beta_trace)).sum())
