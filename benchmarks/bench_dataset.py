@@ -220,6 +220,8 @@ def main(argv=None) -> int:
     pfhdp = [str(script)] if script.exists() else [sys.executable, "-m", "pfhdp_torch.cli"]
     runs = {
         "numpy_mle": [sys.executable, __file__, "--numpy-mle", data["models"], *data["traces"]],
+        # the floor of any torch program: the interpreter starting and importing torch
+        "import_torch": [sys.executable, "-c", "import torch"],
         "fit_map": [*pfhdp, "fit-beta", *data["traces"], "--models", data["models"],
                     "--method", "map", "--out", str(work / "fit-map"), "--no-progress"],
         "fit_map_per_person": [*pfhdp, "fit-beta", *data["traces"], "--models",
@@ -235,6 +237,9 @@ def main(argv=None) -> int:
             walls.append(w)
             rss = max(rss, r)
         results[key] = {"wall_s": min(walls), "walls_s": walls, "peak_mb": rss}
+        if key == "import_torch":
+            print(f"{key:20s} wall {min(walls):6.2f} s  peak {rss:7.0f} MB")
+            continue
         if key == "numpy_mle":
             results[key]["beta"] = json.loads(out)["beta"]
         else:
@@ -244,10 +249,12 @@ def main(argv=None) -> int:
               f"{results[key]['beta']:.5f}")
     ref = results["numpy_mle"]["wall_s"]
     results["ratio_map_to_numpy"] = results["fit_map"]["wall_s"] / ref
+    results["ratio_torch_import_to_numpy"] = results["import_torch"]["wall_s"] / ref
     results["ratio_per_person_to_shared"] = (results["fit_map_per_person"]["wall_s"]
                                              / results["fit_map"]["wall_s"])
     print(f"fit-beta map / numpy MLE wall time: {results['ratio_map_to_numpy']:.2f} "
-          "(target ≤ 2)")
+          f"(target ≤ 2; importing torch alone: "
+          f"{results['ratio_torch_import_to_numpy']:.2f})")
     print(f"per-person / shared fit wall time: {results['ratio_per_person_to_shared']:.2f} "
           "(target ≤ 3)")
     if args.big_mb > 0:
