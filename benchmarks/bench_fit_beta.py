@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 import warnings
 from pathlib import Path
@@ -96,7 +97,9 @@ def recovery(args) -> None:
                     "fit_s": fit.seconds, "track_s": track_s,
                     "theta_correct": float((fit.theta_posterior.argmax(-1)
                                             == result.theta).float().mean()),
+                    "sd_log_beta": float(fit.draws["log_beta"].std()),
                     "r_hat": d.get("r_hat"), "ess_bulk": d.get("ess_bulk"),
+                    "divergences": d.get("divergences"),
                     "robot_model": cfg.human.robot_model})
 
 
@@ -130,13 +133,20 @@ def sbc(args) -> None:
         beta = math.exp(log_beta)
         seeds = [500_000 + 100 * i + j for j in range(args.traces)]
         ts, _ = _traces(cfg, game, beta, seeds, args.steps)
+        nuts = {}
+        if args.method == "nuts":  # one chain of L · thin draws, thinned to L
+            nuts = {"num_warmup": args.nuts_warmup, "num_samples": L * args.thin,
+                    "num_chains": 1}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RationalityUnidentifiedWarning)
-            fit = fit_beta(ts, cfg, method=args.method, num_draws=L, seed=i)
+            fit = fit_beta(ts, cfg, method=args.method, num_draws=L, seed=i, **nuts)
         draws = fit.draws["log_beta"]
+        if args.method == "nuts":
+            draws = draws[args.thin - 1::args.thin][:L]
         rank = int((draws < log_beta).sum())
         row = {"i": i, "beta": beta, "rank": rank, "L": L, "method": args.method,
-               "estimate": fit.beta}
+               "estimate": fit.beta, "fit_s": fit.seconds,
+               "ess_bulk": fit.diagnostics.get("ess_bulk")}
         rows.append(row)
         _append(out, row)
     report_sbc(rows, png=args.png, bins=args.bins)
@@ -171,26 +181,69 @@ def report_sbc(rows, *, png=None, bins: int = 10) -> float:
     return p
 
 
+class _Clock:
+    """Wall and CPU time (``time.thread_time``: steadier on a loaded machine) of a block,
+    with the load average at its end."""
+
+    def __enter__(self):
+        self.wall, self.cpu = time.perf_counter(), time.thread_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall = time.perf_counter() - self.wall
+        self.cpu = time.thread_time() - self.cpu
+        self.load = os.getloadavg()[0]
+
+    def __str__(self):
+        return f"{self.wall:.1f} s wall, {self.cpu:.1f} s CPU (load {self.load:.1f})"
+
+
+def _parabola_max(x: torch.Tensor, y: torch.Tensor) -> float:
+    """The vertex of the parabola through the grid maximum of y(x) and its neighbours."""
+    i = min(max(int(y.argmax()), 1), len(x) - 2)
+    (x0, x1, x2), (y0, y1, y2) = x[i - 1:i + 2].tolist(), y[i - 1:i + 2].tolist()
+    den = (x0 - x1) * (x0 - x2) * (x1 - x2)
+    a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
+    b = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
+    return -b / (2 * a) if a < 0 else x1
+
+
 def timing(args) -> None:
     cfg = load_model(args.model)
     game = cfg.build_game()
     ts, _ = _traces(cfg, game, 2.0, list(range(args.traces)), args.steps)
-    t0 = time.perf_counter()
-    fit = fit_beta(ts, cfg, method="map")
-    print(f"map, {args.traces} traces × {args.steps} steps (tracker run included): "
-          f"{time.perf_counter() - t0:.1f} s (β̂ = {fit.beta:.3f})", flush=True)
-    t0 = time.perf_counter()
-    fit = fit_beta(ts, cfg, method="map", share_beta=True)
-    print(f"map --share-beta: {time.perf_counter() - t0:.1f} s (β̂ = {fit.beta:.3f})",
-          flush=True)
-    bm = build_beta_model(ts, cfg)
-    t0 = time.perf_counter()
-    fit = fit_beta(ts, cfg, method="nuts", model=bm, num_warmup=args.nuts_warmup,
-                   num_samples=args.nuts_samples, num_chains=args.nuts_chains)
-    print(f"nuts, {args.nuts_chains} chain(s) × ({args.nuts_warmup} warm-up + "
-          f"{args.nuts_samples} draws): {time.perf_counter() - t0:.1f} s (R̂ = "
-          f"{fit.diagnostics['r_hat']:.3f}, bulk ESS {fit.diagnostics['ess_bulk']:.0f})",
-          flush=True)
+    if "map" in args.fits:
+        with _Clock() as c:
+            fit = fit_beta(ts, cfg, method="map")
+        print(f"map, {args.traces} traces × {args.steps} steps (tracker run included): {c} "
+              f"(β̂ = {fit.beta:.3f})", flush=True)
+    if "share" in args.fits:
+        with _Clock() as c:
+            fit = fit_beta(ts, cfg, method="map", share_beta=True)
+        d = fit.diagnostics
+        print(f"map --share-beta: {c} (β̂ = {fit.beta:.4f}, 90 % [{fit.beta_lo:.4f}, "
+              f"{fit.beta_hi:.4f}], {d['gradient_evaluations']} gradients through the "
+              f"tracker, start β = {math.exp(d['start_log_beta']):.4f})", flush=True)
+        if args.check_grid:  # the same density on a grid: mode, mean and interval
+            with _Clock() as c:
+                grid = fit_beta(ts, cfg, method="grid", share_beta=True,
+                                grid_size=args.grid_size)
+            u, dens = grid.grid
+            mode = math.exp(_parabola_max(u, dens.log() - u))  # the density of β
+            sd_grid = float(grid.draws["log_beta"].std())
+            print(f"grid --share-beta ({args.grid_size} points × 2): {c}: mode of the β "
+                  f"density {mode:.4f} (MAP {fit.beta:.4f}), mean {grid.beta_mean:.4f} "
+                  f"(Laplace {fit.beta_mean:.4f}), 90 % [{grid.beta_lo:.4f}, "
+                  f"{grid.beta_hi:.4f}], sd of log β {sd_grid:.4f} (Laplace "
+                  f"{d['laplace_sd'][0]:.4f})", flush=True)
+    if "nuts" in args.fits:
+        bm = build_beta_model(ts, cfg)
+        with _Clock() as c:
+            fit = fit_beta(ts, cfg, method="nuts", model=bm, num_warmup=args.nuts_warmup,
+                           num_samples=args.nuts_samples, num_chains=args.nuts_chains)
+        print(f"nuts, {args.nuts_chains} chain(s) × ({args.nuts_warmup} warm-up + "
+              f"{args.nuts_samples} draws): {c} (R̂ = {fit.diagnostics['r_hat']:.3f}, "
+              f"bulk ESS {fit.diagnostics['ess_bulk']:.0f})", flush=True)
 
 
 def main(argv=None):
@@ -217,6 +270,8 @@ def main(argv=None):
     s.add_argument("--traces", type=int, default=3)
     s.add_argument("--steps", type=int, default=100)
     s.add_argument("--method", default="grid")
+    s.add_argument("--thin", type=int, default=5,
+                   help="nuts: keep every thin-th of L · thin draws (near-independent ranks)")
     s.add_argument("--bins", type=int, default=10)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", default=None)
@@ -224,6 +279,12 @@ def main(argv=None):
     t = sub.add_parser("timing", parents=[common])
     t.add_argument("--traces", type=int, default=10)
     t.add_argument("--steps", type=int, default=200)
+    t.add_argument("--fits", nargs="+", default=["map", "share", "nuts"],
+                   choices=["map", "share", "nuts"])
+    t.add_argument("--check-grid", action="store_true",
+                   help="compare the share-beta MAP with the grid posterior of the same "
+                        "traces")
+    t.add_argument("--grid-size", type=int, default=41)
     tb = sub.add_parser("table")
     tb.add_argument("rows", nargs="+", help="JSON Lines files of recovery or sbc rows")
     tb.add_argument("--png", default=None)

@@ -9,16 +9,24 @@ reference every method is compared with.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import warnings
 
 import pytest
 import torch
-from test_likelihood import _atoms, _cfg, _history, _trace
+from test_likelihood import _arrays, _atoms, _cfg, _history, _trace
 
-from pfhdp_torch import RationalityUnidentifiedWarning, build_agents, load_model, simulate
+from pfhdp_torch import (
+    RationalityUnidentifiedWarning,
+    build_agents,
+    load_model,
+    simulate,
+    trace_log_likelihood,
+)
 from pfhdp_torch.cli import main
+from pfhdp_torch.config import parse_model
 from pfhdp_torch.inference import (
     TraceSet,
     TrackerSettings,
@@ -27,7 +35,7 @@ from pfhdp_torch.inference import (
     traces_from_result,
     write_traces,
 )
-from pfhdp_torch.inference.fit import _log_joint
+from pfhdp_torch.inference.fit import _log_joint, _maximise_1d
 
 F64 = torch.float64
 
@@ -50,6 +58,115 @@ def _fine_grid(model, lo=-3.0, hi=3.0, n=601, seed=None):
 
 def _quantile(u, w, q):
     return float(u[int(torch.searchsorted(w.cumsum(0), torch.tensor(q, dtype=F64)))])
+
+
+# ------------------------------------------------------------ fast reference checks
+# The references below use only values of the public likelihood (checked against a brute
+# force in tests/test_likelihood.py) and the prior written out here, never the fit's own
+# log density or gradients.
+def _log_density(ts, cfg, st, u: float, *, share_beta: bool, beta_density: bool) -> float:
+    """log p(·, data) up to a constant at β = eᵘ, prior LogNormal(0, 1): the density of
+    log β (−u²/2, the Jacobian included) or of β itself (−u²/2 − u)."""
+    ll = float(trace_log_likelihood(ts, cfg, math.exp(u), share_beta=share_beta, tracker=st))
+    return ll - 0.5 * u * u - (u if beta_density else 0.0)
+
+
+def _derivatives(fn, u: float, h: float = 1e-2) -> tuple[float, float]:
+    """(F′(u), F″(u)) by central differences of values (exact tracker: smooth in u)."""
+    f0, fp, fm = fn(u), fn(u + h), fn(u - h)
+    return (fp - fm) / (2 * h), (fp - 2 * f0 + fm) / (h * h)
+
+
+@pytest.fixture(scope="module")
+def through_tracker():
+    # the tiny game with a sharp soft robot (λ_R = 20) and traces of a β = 1 human: here
+    # the robot's model of her rationality moves her tracker's estimate enough that the
+    # tracker's share of d log p / d log β matters at the mode (checked in the test)
+    a = _arrays()
+    cfg = parse_model({
+        "name": "tiny-sharp",
+        "game": {"env": "tensors", "reward": a["reward"].tolist(),
+                 "next_state": a["next_state"].tolist(), "gamma": a["gamma"]},
+        "human": {"depth": 1}, "robot": {"depth": 1, "soft_rationality": 20.0, "beta_r": 1.3},
+        "tracker": {"num_particles": 50, "kappa": 0.0}})
+    game = cfg.build_game(dtype=F64)
+    ag = build_agents(cfg, beta=1.0, game=game)
+    res = simulate(ag, steps=20, seeds=[0, 1, 2])
+    ts = TraceSet(traces_from_result(res, game=game, model=cfg.name, robot=ag.robot,
+                                     tracker=ag.tracker), game)
+    return cfg, ts, TrackerSettings(kappa=None, atoms=_atoms())
+
+
+def test_share_beta_map_is_the_mode_through_the_tracker(through_tracker):
+    cfg, ts, st = through_tracker
+    fit = fit_beta(ts, cfg, method="map", share_beta=True, tracker=st)
+    u_hat = math.log(fit.beta)
+
+    def density(u):  # the shared-β density of β (AutoDelta's objective), values only
+        return _log_density(ts, cfg, st, u, share_beta=True, beta_density=True)
+
+    d1, d2 = _derivatives(density, u_hat)
+    assert d2 < 0
+    sd_ref = 1 / math.sqrt(-d2)
+    # first-order optimality: the MAP lies within 0.1 posterior sd of the mode
+    assert abs(d1) * sd_ref < 0.1, (fit.beta, d1, sd_ref)
+    # the Laplace sd is 1/√(−F″) (F″ of the log-β density = F″ of the β density)
+    assert fit.diagnostics["laplace_sd"][0] == pytest.approx(sd_ref, rel=0.1)
+    assert fit.beta_lo < fit.beta < fit.beta_hi
+    # the test is sensitive to the tracker path: with β_R frozen at β̂ (traces recording
+    # β_R = β̂, no share) the derivative at β̂ differs by the tracker's part, which alone
+    # would move the mode by more than 0.15 sd (so dropping the gradient through the
+    # tracker fails the 0.1 sd check above)
+    frozen = TraceSet([dataclasses.replace(t, robot=dict(t.robot, beta_r=fit.beta))
+                       for t in ts], ts.game)
+    d1_frozen, _ = _derivatives(lambda u: _log_density(frozen, cfg, st, u, share_beta=False,
+                                                       beta_density=True), u_hat)
+    assert abs(d1 - d1_frozen) * sd_ref > 0.15, (d1, d1_frozen, sd_ref)
+
+
+def test_nuts_matches_a_reference_posterior_of_log_beta():
+    # few data: a wide posterior (sd ≈ 0.5), where a missing Jacobian of log β (a shift
+    # of the mean by ≈ sd² ≈ 0.5 sd) is several Monte Carlo standard errors
+    cfg = _cfg(1)
+    game = cfg.build_game(dtype=F64)
+    ts = TraceSet([_trace(f"w{i}", _history(20 + i, 12)) for i in range(2)], game)
+    st = TrackerSettings(kappa=None, atoms=_atoms())
+    fit = fit_beta(ts, cfg, method="nuts", tracker=st, num_warmup=60, num_samples=150,
+                   num_chains=2, seed=3)
+    u = torch.linspace(-4.0, 2.0, 241, dtype=F64)
+    lp = torch.tensor([_log_density(ts, cfg, st, x, share_beta=False, beta_density=False)
+                       for x in u.tolist()], dtype=F64)
+    w = torch.softmax(lp, 0)
+    mean = float((w * u).sum())
+    sd = math.sqrt(float((w * u * u).sum()) - mean ** 2)
+    draws = fit.draws["log_beta"]
+    ess = fit.diagnostics["ess_bulk"]
+    assert ess > 50 and fit.diagnostics["divergences"] == 0, fit.diagnostics
+    assert abs(float(draws.mean()) - mean) < 3 * sd / math.sqrt(ess), (float(draws.mean()),
+                                                                       mean, sd, ess)
+    assert float(draws.std()) == pytest.approx(sd, rel=0.3)
+    assert fit.draws["beta"].shape == (300,)
+    assert torch.allclose(fit.draws["beta"], draws.exp())
+
+
+def test_maximise_1d_finds_the_root_of_the_derivative_from_gradients_only():
+    # F(u) = −a (u − 0.3)² / 2 − (u − 0.3)⁴: concave, mode 0.3, non-quadratic
+    calls = []
+
+    def value_and_grad(u):
+        calls.append(u)
+        x = u - 0.3
+        return -40 * x * x / 2 - x ** 4, -40 * x - 4 * x ** 3
+
+    for start, h0 in ((-2.0, None), (2.5, -10.0), (0.31, -40.0)):
+        calls.clear()
+        u, ok, info = _maximise_1d(value_and_grad, start, h0)
+        assert ok and abs(u - 0.3) < 0.05 / math.sqrt(40), (start, u, info)
+        assert info["evals"] == len(calls) <= 12, (start, calls)
+    # a good start and curvature: one gradient
+    calls.clear()
+    u, ok, info = _maximise_1d(value_and_grad, 0.3 + 1e-4, -40.0)
+    assert ok and len(calls) == 1
 
 
 @pytest.mark.slow

@@ -457,8 +457,11 @@ def _grid_eval(model: BetaModel, u: torch.Tensor, progress, *, done: int, total:
     tables = []
     for i, ui in enumerate(u.tolist()):
         beta = math.exp(ui)
+        # a shared β re-runs the tracker at every point, with the same random numbers
+        # (the smooth density NUTS and MAP use, not fresh noise per point)
         tab = model.log_lik_table(beta if not model.share_beta else
-                                  torch.tensor(beta, dtype=model.game.dtype))
+                                  torch.tensor(beta, dtype=model.game.dtype),
+                                  seed=model.settings.seed if model.share_beta else None)
         tables.append(tab)
         prior = dist.Normal(torch.tensor(mu, dtype=torch.float64), sd).log_prob(torch.tensor(ui))
         logp[i] = prior + model.log_marginal(tab).sum().double()
@@ -660,6 +663,9 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                    num_draws, seed, progress) -> _Posterior:
     """MAP (AutoDelta, then the Laplace approximation on the unconstrained latents) or
     SVI (AutoNormal) on the enumerated Pyro model."""
+    if (method == "map" and model.share_beta and not model.per_person
+            and getattr(model, "lik", None) is None):  # β through the tracker
+        return _fit_shared_map(model, g, num_draws=num_draws, progress=progress)
     steps = num_steps or (100 if method == "map" else 400)
     v0 = _exact_newton_start(model) if method == "map" else None
     if v0 is not None:  # the exact one-β objective: Newton's mode, no Adam needed
@@ -690,6 +696,134 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
     return _Posterior(point=point, mean=mean, lo=lo, hi=hi, draws_u=draws_u,
                       theta_post=theta_post, point_trace=point_trace, v_point=v_hat,
                       diag=diag, notes=notes, elbo=elbo)
+
+
+def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, progress,
+                    max_evals: int = 20) -> _Posterior:
+    """MAP of one β shared by the human and the robot's model of her (β_R = β), through
+    the tracker, and its Laplace interval.
+
+    With the tracker's random numbers held fixed (``model.settings.seed``, common random
+    numbers, as for NUTS) the AutoDelta objective F(u) = log p(u, data) − u (the log
+    density of β at β = eᵘ) is a deterministic, smooth function of u = log β, and its
+    derivative F′(u) comes from one backward pass through the planner and the tracker.
+    The mode is the root of F′, found by safeguarded Newton–secant steps
+    (:func:`_maximise_1d`: each step takes one gradient; the curvature is the secant
+    slope of the last two gradients) from the mode of the cheap model with β_R fixed at
+    the traces' recorded value (:func:`_shared_start`). The Laplace approximation is
+    N(û, (−F″(û))⁻¹), F″ by central differences of gradients (two more passes).
+    ~6 tracker passes instead of an optimiser's hundreds."""
+    seed = model.settings.seed
+    dtype = model.game.dtype
+
+    def f(x):
+        return _log_joint(model, x, seed=seed) - x[0]  # AutoDelta objective, [1] → 0-d
+
+    losses: list[float] = []
+
+    def value_and_grad(u: float) -> tuple[float, float]:
+        x = torch.tensor([u], dtype=dtype, requires_grad=True)
+        fx = f(x)
+        (gx,) = torch.autograd.grad(fx, x)
+        losses.append(-float(fx.detach()))
+        if progress is not None:
+            progress(len(losses), max_evals, losses[-1])
+        return float(fx.detach()), float(gx[0])
+
+    notes: list[str] = []
+    u0, h0 = _shared_start(model)
+    u_hat, ok, info = _maximise_1d(value_and_grad, u0, h0, max_evals=max_evals)
+    if not ok:
+        notes.append(f"the shared-β MAP search did not converge in {info['evals']} gradient "
+                     f"evaluations (last step {info['step']:.3g}); the estimate is its last "
+                     "iterate")
+    v_hat = torch.tensor([u_hat], dtype=dtype)
+    # central differences over ± half the sd (at least 0.02): wider than the jumps of F′
+    h = min(max(0.5 / math.sqrt(-info["curvature"]), 0.02), 0.5)
+    H = _hessian(lambda x: _log_joint(model, x, seed=seed), v_hat, h=h)
+    cov = None
+    if bool(torch.isfinite(H).all()) and float(H[0, 0]) < 0:
+        cov = torch.linalg.inv(-H.double())
+    else:
+        notes.append("the log posterior is not concave at the mode; the interval falls "
+                     "back to the prior's spread")
+        cov = torch.eye(1, dtype=torch.float64) * model.prior_scale ** 2
+    draws_u = _mvn_draws(torch.distributions.MultivariateNormal(v_hat.double(), cov),
+                         num_draws, g)
+    sd = math.sqrt(float(cov[0, 0]))
+    _, mean, lo, hi = _interval_normal(u_hat, sd)
+    point_trace = model.beta_per_trace(_unpack(model, v_hat))
+    with torch.no_grad():
+        theta_post = model.theta_posterior(model.log_lik_table(point_trace, seed=seed))
+    diag = {"elbo_final": losses[-1] if losses else None, "laplace_sd": [sd],
+            "start_log_beta": u0, "gradient_evaluations": info["evals"] + 2,
+            "tracker_seed": seed}
+    return _Posterior(point=math.exp(u_hat), mean=mean, lo=lo, hi=hi, draws_u=draws_u,
+                      theta_post=theta_post, point_trace=point_trace, v_point=v_hat,
+                      diag=diag, notes=notes, elbo=losses)
+
+
+def _shared_start(model: BetaModel) -> tuple[float, float | None]:
+    """A start for the shared-β search: the AutoDelta mode of the same traces with β_R
+    fixed at the recorded robot setting (one no-grad tracker run; each evaluation then
+    costs a planner pass only): the best of a coarse scan of log β over the prior's ± 5
+    sd, polished by :func:`_newton`. Returns ``(u₀, curvature F″(u₀) or None)``."""
+    fixed = BetaModel(model.traces, model.planner, model.robot, tracker=model.settings,
+                      beta_r=model.beta_r, theta_known=model.theta_known,
+                      prior_loc=model.prior_loc, prior_scale=model.prior_scale)
+    u = torch.linspace(model.prior_loc - 5 * model.prior_scale,
+                       model.prior_loc + 5 * model.prior_scale, 21, dtype=model.game.dtype)
+    with torch.no_grad():
+        lp = torch.stack([_log_joint(fixed, x.reshape(1)) - x for x in u])
+    v0 = u[int(lp.argmax())].reshape(1)
+    v, H, ok = _newton(fixed, v0, delta=True, steps=20)
+    if ok and bool(torch.isfinite(v).all()):
+        return float(v[0]), float(H[0, 0])
+    return float(v0[0]), None
+
+
+def _maximise_1d(value_and_grad, u0: float, h0: float | None, *, max_evals: int = 20,
+                 rtol: float = 0.05, max_step: float = 1.0):
+    """Maximise a 1-D function F from its derivative: safeguarded Newton–secant iteration
+    on F′(u) = 0.
+
+    ``value_and_grad(u) → (F(u), F′(u))``. The curvature c is the secant slope of the last
+    two derivatives when they lie at least 0.1 local sd (s = 1/√−c) apart and the slope is
+    negative; before that ``h0`` (e.g. from a cheaper model), else −1. A bracket [lo, hi]
+    with F′(lo) > 0 > F′(hi) is kept; a Newton step leaving it bisects the bracket instead,
+    and no step is longer than ``max_step``. Converged when the step is below ``rtol`` · s
+    or the bracket is narrower than 2 ``rtol`` · s: F need be smooth only on the scale of
+    s (the shared-β objective with fixed tracker randomness jumps by ~0.1 nats where a
+    resampling ancestor flips). Returns ``(u, converged, {"evals": n, "step": last
+    step})``.
+    """
+    lo, hi = -math.inf, math.inf
+    curv = h0 if (h0 is not None and h0 < 0) else -1.0
+    u, prev, step = float(u0), None, math.inf
+    for n in range(1, max_evals + 1):
+        _, gu = value_and_grad(u)
+        if not math.isfinite(gu):
+            return u, False, {"evals": n, "step": step, "curvature": curv,
+                              "reason": "non-finite gradient"}
+        if gu > 0:
+            lo = max(lo, u)
+        else:
+            hi = min(hi, u)
+        if prev is not None and abs(u - prev[0]) >= 0.1 / math.sqrt(-curv):
+            slope = (gu - prev[1]) / (u - prev[0])
+            if slope < 0:
+                curv = slope
+        sd = 1.0 / math.sqrt(-curv)
+        step = max(-max_step, min(max_step, -gu / curv))
+        new = u + step
+        if not lo < new < hi and math.isfinite(lo) and math.isfinite(hi):
+            new = 0.5 * (lo + hi)  # (a step follows F′'s sign: only a finite side is left)
+            step = new - u
+        prev = (u, gu)
+        if abs(step) < rtol * sd or hi - lo < 2 * rtol * sd:
+            return new, True, {"evals": n, "step": step, "curvature": curv}
+        u = new
+    return u, False, {"evals": max_evals, "step": step, "curvature": curv}
 
 
 def _exact_newton_start(model: BetaModel):
