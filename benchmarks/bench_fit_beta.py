@@ -198,14 +198,18 @@ class _Clock:
         return f"{self.wall:.1f} s wall, {self.cpu:.1f} s CPU (load {self.load:.1f})"
 
 
-def _parabola_max(x: torch.Tensor, y: torch.Tensor) -> float:
-    """The vertex of the parabola through the grid maximum of y(x) and its neighbours."""
-    i = min(max(int(y.argmax()), 1), len(x) - 2)
-    (x0, x1, x2), (y0, y1, y2) = x[i - 1:i + 2].tolist(), y[i - 1:i + 2].tolist()
-    den = (x0 - x1) * (x0 - x2) * (x1 - x2)
-    a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
-    b = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
-    return -b / (2 * a) if a < 0 else x1
+def _quadratic_mode(x: torch.Tensor, y: torch.Tensor, drop: float = 2.0) -> float:
+    """The vertex of the least-squares parabola through the points of y(x) within
+    ``drop`` of its maximum (robust to small jumps of y between grid points)."""
+    keep = y >= y.max() - drop
+    if int(keep.sum()) < 3:
+        i = min(max(int(y.argmax()), 1), len(x) - 2)
+        keep = torch.zeros_like(keep)
+        keep[i - 1:i + 2] = True
+    xs, ys = x[keep].double(), y[keep].double()
+    a, b, _ = torch.linalg.lstsq(torch.stack([xs * xs, xs, torch.ones_like(xs)], 1),
+                                 ys[:, None]).solution[:, 0].tolist()
+    return -b / (2 * a) if a < 0 else float(x[int(y.argmax())])
 
 
 def timing(args) -> None:
@@ -229,7 +233,7 @@ def timing(args) -> None:
                 grid = fit_beta(ts, cfg, method="grid", share_beta=True,
                                 grid_size=args.grid_size)
             u, dens = grid.grid
-            mode = math.exp(_parabola_max(u, dens.log() - u))  # the density of β
+            mode = math.exp(_quadratic_mode(u, dens.log() - u))  # the density of β
             sd_grid = float(grid.draws["log_beta"].std())
             print(f"grid --share-beta ({args.grid_size} points × 2): {c}: mode of the β "
                   f"density {mode:.4f} (MAP {fit.beta:.4f}), mean {grid.beta_mean:.4f} "

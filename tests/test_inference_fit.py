@@ -202,8 +202,9 @@ def test_share_beta_grid_and_map_run_through_the_tracker(chef):
     shared = fit_beta(short, cfg, method="grid", share_beta=True, num_particles=20,
                       grid_size=25)
     assert abs(math.log(shared.beta / fixed.beta)) < 0.25
-    m = fit_beta(short, cfg, method="map", share_beta=True, num_particles=10, num_steps=8)
-    assert math.isfinite(m.beta) and len(m.elbo) == 8
+    m = fit_beta(short, cfg, method="map", share_beta=True, num_particles=10)
+    # one loss per gradient of the Newton–secant search, plus two for the Laplace curvature
+    assert math.isfinite(m.beta) and len(m.elbo) == m.diagnostics["gradient_evaluations"] - 2
 
 
 # ====================================================================== CLI

@@ -173,6 +173,8 @@ def _guard(args, cfg, traces) -> float:
         passes = 2 * (args.grid_size or (41 if args.share_beta else 201))
     elif args.method == "nuts":  # each step takes several leapfrog gradients; count one
         passes = args.num_chains * (args.num_warmup + args.num_samples)
+    elif args.method == "map" and args.share_beta and not getattr(args, "per_person", False):
+        passes = 8  # the Newton–secant search on log β: a few passes through the tracker
     else:
         passes = args.steps or {"map": 100, "svi": 400}.get(args.method, 500)
     rec_depth, rec_n = recorded("robot", "depth"), recorded("tracker", "num_particles")

@@ -538,8 +538,10 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         per_person: one β per person, hierarchical prior (MAP/SVI only).
         share_beta: the robot's model of the human has the human's β (β_R = β).
         prior_loc, prior_scale: μ₀, σ₀ of the LogNormal prior of β.
-        num_steps: optimisation steps (default 300 for MAP, 600 for SVI).
-        lr: Adam learning rate (decayed 50× over the run).
+        num_steps: optimisation steps (default 100 for MAP, 400 for SVI).
+        lr: Adam learning rate (decayed 50× over the run). (Neither is used by the MAP of
+            one shared β, ``share_beta`` without ``per_person``: a Newton–secant search
+            on log β through the tracker, :func:`_fit_shared_map`.)
         num_particles: N_b of the fit's tracker (default: the traces' recorded N_b).
         tracker: full tracker settings (overrides ``num_particles``).
         grid_size, grid_width: grid points (default 201; 41 with ``share_beta``) over
@@ -704,15 +706,20 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
     the tracker, and its Laplace interval.
 
     With the tracker's random numbers held fixed (``model.settings.seed``, common random
-    numbers, as for NUTS) the AutoDelta objective F(u) = log p(u, data) − u (the log
-    density of β at β = eᵘ) is a deterministic, smooth function of u = log β, and its
-    derivative F′(u) comes from one backward pass through the planner and the tracker.
+    numbers, as for NUTS and the grid) the AutoDelta objective F(u) = log p(u, data) − u
+    (the log density of β at β = eᵘ) is a deterministic function of u = log β, smooth
+    but for small jumps where a resampling ancestor flips (≈ 0.1 nats, F′ by ≈ 1–3, on
+    ChefWorld 4 × 3 with 10 × 200 steps: the mode is defined to ≈ 5 % of the posterior
+    sd, the precision the search stops at), and its derivative F′(u) comes from one
+    backward pass through the planner and the tracker.
     The mode is the root of F′, found by safeguarded Newton–secant steps
     (:func:`_maximise_1d`: each step takes one gradient; the curvature is the secant
     slope of the last two gradients) from the mode of the cheap model with β_R fixed at
     the traces' recorded value (:func:`_shared_start`). The Laplace approximation is
-    N(û, (−F″(û))⁻¹), F″ by central differences of gradients (two more passes).
-    ~6 tracker passes instead of an optimiser's hundreds."""
+    N(û, (−F″(û))⁻¹) centred at the AutoDelta mode (as for the per-person shared-β
+    MAP), F″ by central differences of gradients over ± half a posterior sd (two more
+    passes). On ChefWorld 4 × 3, 10 traces × 200 steps: 3–5 passes through the tracker
+    instead of an optimiser's hundred."""
     seed = model.settings.seed
     dtype = model.game.dtype
 
@@ -741,16 +748,14 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
     # central differences over ± half the sd (at least 0.02): wider than the jumps of F′
     h = min(max(0.5 / math.sqrt(-info["curvature"]), 0.02), 0.5)
     H = _hessian(lambda x: _log_joint(model, x, seed=seed), v_hat, h=h)
-    cov = None
     if bool(torch.isfinite(H).all()) and float(H[0, 0]) < 0:
         cov = torch.linalg.inv(-H.double())
     else:
         notes.append("the log posterior is not concave at the mode; the interval falls "
                      "back to the prior's spread")
         cov = torch.eye(1, dtype=torch.float64) * model.prior_scale ** 2
-    draws_u = _mvn_draws(torch.distributions.MultivariateNormal(v_hat.double(), cov),
-                         num_draws, g)
     sd = math.sqrt(float(cov[0, 0]))
+    draws_u = u_hat + sd * torch.randn(num_draws, 1, generator=g, dtype=torch.float64)
     _, mean, lo, hi = _interval_normal(u_hat, sd)
     point_trace = model.beta_per_trace(_unpack(model, v_hat))
     with torch.no_grad():
