@@ -120,6 +120,28 @@ def table(rows) -> str:
     return "\n".join(out)
 
 
+def decomposition(rows) -> str:
+    """Bias against spread of the posterior mean over the repetitions, per method and β:
+    the mean signed relative error (± its standard error), the sd of the relative error
+    over repetitions, and the mean posterior sd of log β (≈ the relative sd of β; from
+    the 90 % interval, (log hi − log lo) / 3.29) that a calibrated posterior should
+    match it with."""
+    out = ["| method | β | reps | bias of the posterior mean (± s.e.) | sd over reps | "
+           "posterior sd of log β (mean) | mean abs. rel. error |",
+           "|---|---|---|---|---|---|---|"]
+    for method, beta in sorted({(r["method"], r["beta"]) for r in rows}):
+        rs = [r for r in rows if r["method"] == method and r["beta"] == beta]
+        n = len(rs)
+        err = torch.tensor([(r["mean"] - beta) / beta for r in rs], dtype=torch.float64)
+        spread = float(err.std()) if n > 1 else float("nan")
+        # the posterior sd of log β from the 90 % interval (every method has one)
+        sd_post = sum(math.log(r["hi"] / r["lo"]) for r in rs) / (2 * 1.6448536 * n)
+        out.append(f"| {method} | {beta:g} | {n} | {float(err.mean()):+.1%} "
+                   f"(± {spread / math.sqrt(n):.1%}) | {spread:.1%} | {sd_post:.1%} "
+                   f"| {float(err.abs().mean()):.1%} |")
+    return "\n".join(out)
+
+
 def sbc(args) -> None:
     """Ranks of the true β among L posterior draws, for β drawn from the prior."""
     cfg = load_model(args.model)
@@ -300,6 +322,8 @@ def main(argv=None):
             report_sbc(rows, png=args.png)
         else:
             print(table(rows))
+            print()
+            print(decomposition(rows))
         return
     torch.set_num_threads(args.threads)
     if args.cmd == "recovery":
