@@ -748,6 +748,8 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
     # central differences over ± half the sd (at least 0.02): wider than the jumps of F′
     h = min(max(0.5 / math.sqrt(-info["curvature"]), 0.02), 0.5)
     H = _hessian(lambda x: _log_joint(model, x, seed=seed), v_hat, h=h)
+    if progress is not None:  # done: the search's gradients and the curvature's two
+        progress(len(losses) + 2, len(losses) + 2, losses[-1] if losses else None)
     if bool(torch.isfinite(H).all()) and float(H[0, 0]) < 0:
         cov = torch.linalg.inv(-H.double())
     else:
