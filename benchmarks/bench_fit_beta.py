@@ -1,6 +1,6 @@
 """Recovery, calibration and speed of ``fit_beta`` on simulated ChefWorld 4 × 3 traces.
 
-Three parts (all single-threaded torch):
+Four parts (all single-threaded torch):
 
 * ``recovery`` — for each true β ∈ {0.5, 1, 2, 5} and each repetition, simulate 10 traces ×
   200 steps with ``pfhdp simulate``'s agents (the human and the robot's model of her share
@@ -10,15 +10,22 @@ Three parts (all single-threaded torch):
   killed run keeps its rows; ``--resume`` skips the fits already there).
 * ``sbc`` — simulation-based calibration (Talts et al. 2018): draw β from the fit's prior
   LogNormal(0, 1), simulate a small data set (3 traces × 100 steps), take L = 99 draws
-  from the exact grid posterior and record the rank of the true β among them. Under a
+  from the method's posterior (NUTS: one chain of L · thin draws, every thin-th kept
+  against autocorrelation; the rows record the chain's bulk ESS) and record the rank of
+  the true β among them. Under a
   calibrated posterior the ranks are uniform on {0, …, L}: a χ² test over 10 bins gives
   the p-value, the rank histogram is written to ``--png``.
-* ``timing`` — wall time of one MAP fit of 10 × 200 traces, one share-beta MAP fit and
-  one NUTS fit (500 warm-up + 500 draws per chain).
+* ``timing`` — wall and CPU time of one MAP fit of 10 × 200 traces, one share-beta MAP
+  fit (``--check-grid``: against the grid posterior of the same density) and one NUTS fit
+  (500 warm-up + 500 draws per chain).
+* ``error`` — where the error of the posterior mean at one β comes from: the recovery fit
+  against fits with θ̂ known, with the human's own estimate b_H instead of the fit's
+  tracker, and with a wider prior (:func:`error`).
 
     python benchmarks/bench_fit_beta.py recovery --reps 20 --methods map grid nuts --out rec.jsonl
     python benchmarks/bench_fit_beta.py sbc --draws 100 --out sbc.jsonl --png sbc.png
-    python benchmarks/bench_fit_beta.py timing
+    python benchmarks/bench_fit_beta.py timing --fits share --check-grid
+    python benchmarks/bench_fit_beta.py error --beta 0.5 --reps 10 --out err.jsonl
     python benchmarks/bench_fit_beta.py table rec.jsonl          # the README table
     python benchmarks/bench_fit_beta.py recovery --smoke          # seconds: pipeline check
 """
@@ -101,6 +108,62 @@ def recovery(args) -> None:
                     "r_hat": d.get("r_hat"), "ess_bulk": d.get("ess_bulk"),
                     "divergences": d.get("divergences"),
                     "robot_model": cfg.human.robot_model})
+
+
+#: the fits of ``error``: (name, θ̂ known, the human's own b_H, prior sd of log β)
+ERROR_VARIANTS = (("grid", False, False, 1.0), ("grid_theta_known", True, False, 1.0),
+                  ("grid_human_bh", False, True, 1.0),
+                  ("grid_human_bh_theta_known", True, True, 1.0),
+                  ("grid_human_bh_theta_known_prior_sd3", True, True, 3.0),
+                  ("grid_human_bh_prior_sd3", False, True, 3.0))
+
+
+def error(args) -> None:
+    """Where the error of the posterior mean comes from, at one β on the recovery
+    protocol's traces (the same seeds): the grid posterior as in ``recovery``; with θ̂
+    known; with the human's own estimate b_H(b_R) as simulated instead of the fit's
+    tracker run (no tracker approximation left); both (the exact data-generating model);
+    and those with a 3× wider prior (how much the prior pulls). Diagnostics only: the
+    protocol's fit is the first."""
+    cfg = load_model(args.model)
+    game = cfg.build_game()
+    out = Path(args.out) if args.out else None
+    beta = args.beta
+    for rep in range(args.first_rep, args.first_rep + args.reps):
+        seeds = [10_000 * rep + int(beta * 100) + i for i in range(args.traces)]
+        ts, result = _traces(cfg, game, beta, seeds, args.steps)
+        for name, known, own, scale in ERROR_VARIANTS:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RationalityUnidentifiedWarning)
+                bm = build_beta_model(ts, cfg, seed=rep, theta_known=known, prior_scale=scale)
+                if own:  # the estimate she acted on at every step (traces keep every step)
+                    bm.belief_h = result.belief_h[:, :bm.num_steps].to(bm.belief_h.dtype)
+                fit = fit_beta(ts, cfg, method="grid", model=bm, seed=rep)
+            d = fit.draws["log_beta"]
+            _append(out, {"variant": name, "beta": beta, "rep": rep, "mean": fit.beta_mean,
+                          "lo": fit.beta_lo, "hi": fit.beta_hi, "mean_log": float(d.mean()),
+                          "sd_log": float(d.std()), "median": fit.beta,
+                          "covered": fit.beta_lo <= beta <= fit.beta_hi})
+
+
+def error_table(rows) -> str:
+    """Per variant: bias of the posterior mean of β (± s.e.), its sd over repetitions, the
+    mean posterior sd of log β, the mean absolute relative error and the coverage."""
+    out = ["| fit | reps | bias of the posterior mean (± s.e.) | sd over reps | posterior sd "
+           "of log β (mean) | mean abs. rel. error | 90 % interval covers β |",
+           "|---|---|---|---|---|---|---|"]
+    for name, *_ in ERROR_VARIANTS:
+        rs = [r for r in rows if r["variant"] == name]
+        if not rs:
+            continue
+        n, beta = len(rs), rs[0]["beta"]
+        err = torch.tensor([(r["mean"] - beta) / beta for r in rs], dtype=torch.float64)
+        spread = float(err.std()) if n > 1 else float("nan")
+        sd_post = sum(r["sd_log"] for r in rs) / n
+        out.append(f"| {name} | {n} | {float(err.mean()):+.1%} (± {spread / math.sqrt(n):.1%}) "
+                   f"| {spread:.1%} | {sd_post:.1%} | {float(err.abs().mean()):.1%} "
+                   f"| {sum(r['covered'] for r in rs)}/{n} |")
+    return "\n".join(out)
 
 
 def table(rows) -> str:
@@ -302,6 +365,13 @@ def main(argv=None):
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", default=None)
     s.add_argument("--png", default=None)
+    e = sub.add_parser("error", parents=[common])
+    e.add_argument("--beta", type=float, default=0.5)
+    e.add_argument("--reps", type=int, default=10)
+    e.add_argument("--first-rep", type=int, default=0)
+    e.add_argument("--traces", type=int, default=10)
+    e.add_argument("--steps", type=int, default=200)
+    e.add_argument("--out", default=None)
     t = sub.add_parser("timing", parents=[common])
     t.add_argument("--traces", type=int, default=10)
     t.add_argument("--steps", type=int, default=200)
@@ -320,6 +390,8 @@ def main(argv=None):
                 if x.strip()]
         if rows and "rank" in rows[0]:
             report_sbc(rows, png=args.png)
+        elif rows and "variant" in rows[0]:
+            print(error_table(rows))
         else:
             print(table(rows))
             print()
@@ -333,6 +405,8 @@ def main(argv=None):
         recovery(args)
     elif args.cmd == "sbc":
         sbc(args)
+    elif args.cmd == "error":
+        error(args)
     else:
         timing(args)
 
