@@ -38,7 +38,7 @@ import torch
 from ..errors import FitError
 from ..game import CIRLGame
 from ..planning import BeliefSpacePlanner, value_iteration
-from .model import BetaModel, TrackerSettings
+from .model import BetaModel, PaddedLayout, TrackerSettings
 from .traces import TraceSet
 
 __all__ = ["ExactBetaModel", "ExactLikelihood", "build_exact_model", "exact_path_applies",
@@ -332,7 +332,7 @@ class ExactLikelihood:
             return bool((n == steps).all()), frac
 
 
-class ExactBetaModel(BetaModel):
+class ExactBetaModel(PaddedLayout, BetaModel):
     """The Pyro model of :class:`~.model.BetaModel` on the exact, tracker-free likelihood
     (:class:`ExactLikelihood`); traces may span several games.
 
@@ -358,11 +358,8 @@ class ExactBetaModel(BetaModel):
                  beta_r: torch.Tensor | None = None, theta_known: bool = False,
                  per_person: bool = False, share_beta: bool = False, prior_loc: float = 0.0,
                  prior_scale: float = 1.0, hyper_scale: float = 1.0):
-        for name, v in (("prior_scale", prior_scale), ("hyper_scale", hyper_scale)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if not math.isfinite(prior_loc):
-            raise ValueError(f"prior_loc must be finite, got {prior_loc!r}")
+        self._set_sites(traces, theta_known=theta_known, per_person=per_person,
+                        prior_loc=prior_loc, prior_scale=prior_scale, hyper_scale=hyper_scale)
         self.lik = ExactLikelihood(traces, depth=depth, planners=planners)
         self.traces = traces
         self.games = traces.games
@@ -374,34 +371,14 @@ class ExactBetaModel(BetaModel):
         self.settings = TrackerSettings(num_particles=0, kappa=None)
         self.num_traces = len(traces)
         self.num_steps = int(traces.lengths.max())
-        theta = traces.thetas()
-        if theta_known and bool((theta < 0).any()):
-            missing = [traces.ids[i] for i in (theta < 0).nonzero().flatten().tolist()]
-            raise ValueError(f"theta_known needs θ̂ for every trace; missing for {missing[:5]}")
-        self.theta_known, self.theta = theta_known, theta
-        self.per_person = per_person
-        self.person_names, self.person_index = traces.persons()
         self.share_beta_requested = share_beta
         self.share_beta = False  # β_R enters only through the tracker, which is not needed
-        self.prior_loc, self.prior_scale, self.hyper_scale = prior_loc, prior_scale, hyper_scale
         n = self.num_traces
         self.beta_r = (torch.ones(n, dtype=self.game.dtype) if beta_r is None
                        else torch.as_tensor(beta_r, dtype=self.game.dtype).expand(n))
         self._generation = 0
         self.belief_h = self.tracker_ess = None
         self.reason = "; ".join(sorted({why_exact(g, depth) for g in self.games.values()}))
-        self._padded = None
-
-    # the padded layout only for exports (ArviZ); the likelihood never pads
-    def _pad(self):
-        if self._padded is None:
-            self._padded = self.traces.padded()
-        return self._padded
-
-    states = property(lambda self: self._pad()[0])
-    actions_r = property(lambda self: self._pad()[1])
-    actions_h = property(lambda self: self._pad()[2])
-    mask = property(lambda self: self._pad()[3])
 
     @property
     def num_moves(self) -> int:

@@ -114,25 +114,13 @@ class BetaModel:
         game = traces.game
         if planner.game is not game or robot.game is not game:
             raise ValueError("the planner, the robot and the traces must share one game")
-        for name, v in (("prior_scale", prior_scale), ("hyper_scale", hyper_scale)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if not math.isfinite(prior_loc):
-            raise ValueError(f"prior_loc must be finite, got {prior_loc!r}")
+        self._set_sites(traces, theta_known=theta_known, per_person=per_person,
+                        prior_loc=prior_loc, prior_scale=prior_scale, hyper_scale=hyper_scale)
         self.traces, self.game, self.planner, self.robot = traces, game, planner, robot
         self.settings = tracker or TrackerSettings()
         self.states, self.actions_r, self.actions_h, self.mask = traces.padded()
         self.num_traces, self.num_steps = self.states.shape
-        self.theta_known = theta_known
-        theta = traces.thetas()
-        if theta_known and bool((theta < 0).any()):
-            missing = [traces.ids[i] for i in (theta < 0).nonzero().flatten().tolist()]
-            raise ValueError(f"theta_known needs θ̂ for every trace; missing for {missing[:5]}")
-        self.theta = theta
-        self.per_person = per_person
-        self.person_names, self.person_index = traces.persons()
         self.share_beta = share_beta
-        self.prior_loc, self.prior_scale, self.hyper_scale = prior_loc, prior_scale, hyper_scale
         n = self.num_traces
         if beta_r is None:
             beta_r = torch.full((n,), float(robot.beta_r), dtype=game.dtype)
@@ -142,6 +130,24 @@ class BetaModel:
         if not share_beta:
             with torch.no_grad():
                 self.belief_h, self.tracker_ess = self.track(self._beta_r_arg(self.beta_r))
+
+    def _set_sites(self, traces: TraceSet, *, theta_known: bool, per_person: bool,
+                   prior_loc: float, prior_scale: float, hyper_scale: float) -> None:
+        """The settings of the latent sites, checked: priors, θ̂ (known for every trace
+        when ``theta_known``), the people."""
+        for name, v in (("prior_scale", prior_scale), ("hyper_scale", hyper_scale)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not math.isfinite(prior_loc):
+            raise ValueError(f"prior_loc must be finite, got {prior_loc!r}")
+        theta = traces.thetas()
+        if theta_known and bool((theta < 0).any()):
+            missing = [traces.ids[i] for i in (theta < 0).nonzero().flatten().tolist()]
+            raise ValueError(f"theta_known needs θ̂ for every trace; missing for {missing[:5]}")
+        self.theta_known, self.theta = theta_known, theta
+        self.per_person = per_person
+        self.person_names, self.person_index = traces.persons()
+        self.prior_loc, self.prior_scale, self.hyper_scale = prior_loc, prior_scale, hyper_scale
 
     # ------------------------------------------------------------ tracker
     @staticmethod
@@ -279,7 +285,25 @@ class BetaModel:
                             obs=self.actions_h)  # Eq. 1
 
 
-class MultiGameBetaModel(BetaModel):
+class PaddedLayout:
+    """``states``, ``actions_r``, ``actions_h``, ``mask`` ``[trace, time]`` of
+    ``self.traces``, padded on first use — for exports and diagnostics of models whose
+    likelihood does not pad (the exact one packs moves; the many-game one pads per game)."""
+
+    _padded = None
+
+    def _pad(self):
+        if self._padded is None:
+            self._padded = self.traces.padded()
+        return self._padded
+
+    states = property(lambda self: self._pad()[0])
+    actions_r = property(lambda self: self._pad()[1])
+    actions_h = property(lambda self: self._pad()[2])
+    mask = property(lambda self: self._pad()[3])
+
+
+class MultiGameBetaModel(PaddedLayout, BetaModel):
     """One likelihood over traces of several games, each of whose likelihood may need the
     human's tracker: the sum over games of each game's :class:`BetaModel` (its own planner,
     robot settings and tracker run),
@@ -307,9 +331,8 @@ class MultiGameBetaModel(BetaModel):
                  prior_scale: float = 1.0, hyper_scale: float = 1.0):
         from types import SimpleNamespace
 
-        for name, v in (("prior_scale", prior_scale), ("hyper_scale", hyper_scale)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        self._set_sites(traces, theta_known=theta_known, per_person=per_person,
+                        prior_loc=prior_loc, prior_scale=prior_scale, hyper_scale=hyper_scale)
         self.traces, self.parts = traces, dict(parts)
         self.games = traces.games
         first = next(iter(self.parts.values()))
@@ -324,15 +347,7 @@ class MultiGameBetaModel(BetaModel):
         self.num_traces = len(traces)
         self.num_steps = int(traces.lengths.max())
         self.num_thetas = TH = max(g.num_thetas for g in self.games.values())
-        theta = traces.thetas()
-        if theta_known and bool((theta < 0).any()):
-            missing = [traces.ids[i] for i in (theta < 0).nonzero().flatten().tolist()]
-            raise ValueError(f"theta_known needs θ̂ for every trace; missing for {missing[:5]}")
-        self.theta_known, self.theta = theta_known, theta
-        self.per_person = per_person
-        self.person_names, self.person_index = traces.persons()
         self.share_beta = share_beta
-        self.prior_loc, self.prior_scale, self.hyper_scale = prior_loc, prior_scale, hyper_scale
         dtype = self.game.dtype
         self.log_prior = torch.full((self.num_traces, TH), -math.inf, dtype=dtype)
         self.beta_r = torch.empty(self.num_traces, dtype=dtype)
@@ -340,18 +355,6 @@ class MultiGameBetaModel(BetaModel):
             g = self.games[k]
             self.log_prior[self.index[k], : g.num_thetas] = g.prior.to(dtype).log()
             self.beta_r[self.index[k]] = part.beta_r.to(dtype)
-        self._padded = None
-
-    # the padded layout of the whole set (exports, diagnostics)
-    def _pad(self):
-        if self._padded is None:
-            self._padded = self.traces.padded()
-        return self._padded
-
-    states = property(lambda self: self._pad()[0])
-    actions_r = property(lambda self: self._pad()[1])
-    actions_h = property(lambda self: self._pad()[2])
-    mask = property(lambda self: self._pad()[3])
 
     @property
     def _generation(self) -> int:
