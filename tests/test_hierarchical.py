@@ -111,7 +111,7 @@ def test_laplace_marginal_and_its_mode_against_quadrature(three):
     m_hat, u_hat = float(fit.v[0]), float(fit.v[1])
     sd = fit.cov.diagonal().sqrt()
     # the Laplace log marginal tracks the exact one over the posterior's bulk (up to a
-    # constant): differences to the mode within 0.05 nats at ±2 sd
+    # constant): differences to the mode within 0.01 nats at ±2 sd
     b0 = fit.b
     ref_l = population_log_marginal(lik, model, m_hat, u_hat, b0)[0]
     ref_q = exact(m_hat, u_hat)
@@ -119,7 +119,7 @@ def test_laplace_marginal_and_its_mode_against_quadrature(three):
         m, u = m_hat + dm * float(sd[0]), u_hat + du * float(sd[1])
         lap = population_log_marginal(lik, model, m, u, b0)[0] - ref_l
         quad = exact(m, u) - ref_q
-        assert abs(lap - quad) < 0.05, (dm, du, lap, quad)
+        assert abs(lap - quad) < 0.01, (dm, du, lap, quad)
     # the mode of the exact marginal (a fine grid around the fit's) is the fit's mode,
     # within a tenth of the posterior sd in each coordinate
     mg = m_hat + float(sd[0]) * torch.linspace(-1, 1, 41, dtype=F64)

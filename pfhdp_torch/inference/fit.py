@@ -744,9 +744,10 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
 
 def _fit_per_person_map(model: BetaModel, g: torch.Generator, *, num_draws: int,
                         progress) -> _Posterior:
-    """Per-person β (deterministic likelihood): the population (m, log s) at the mode of
-    its marginal posterior with the people integrated out by Laplace, each person's β at
-    her conditional mode given it; draws from the Laplace approximations
+    """Per-person β on the exact depth-0 likelihood: the population (m, log s) at the mode
+    of its marginal posterior with the people integrated out (adaptive Gauss–Hermite),
+    each person's β at her conditional mode given it; draws from the Laplace
+    approximation of (m, log s) and each person's Gaussian given it
     (:mod:`.hierarchical`, where the module docstring says why not the joint mode)."""
     from .hierarchical import fit_population
 
@@ -770,7 +771,8 @@ def _fit_per_person_map(model: BetaModel, g: torch.Generator, *, num_draws: int,
     v_hat = torch.cat([v, (fit.b.double() - v[0]) / s_hat]).to(dtype)
     point_trace = fit.b.exp()[model.person_index].to(dtype)
     diag = {"per_person_fit": "empirical Bayes: (m, log s) at the mode of their marginal "
-                              "posterior, the people integrated out by Laplace",
+                              "posterior, the people integrated out by adaptive "
+                              "Gauss-Hermite quadrature",
             "laplace_sd": cov.diagonal().sqrt().tolist(), "population_newton_steps": fit.steps,
             "log_beta_scale": s_hat}
     # θ̂ at the point estimate; no importance-sampling ESS: with 2 + P latents it is not

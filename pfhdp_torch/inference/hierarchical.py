@@ -19,21 +19,25 @@ parameters, the people integrated out:
 
     p(m, s | D) ∝ p(m) p(s) Π_p ∫ exp(ℓ_p(b)) N(b | m, s²) db,
 
-each one-dimensional integral by Laplace's method at the person's conditional mode
-b̂_p(m, s) = argmax_b f_p(b), f_p(b) = ℓ_p(b) − (b − m)² / (2 s²):
-
-    ∫ exp(ℓ_p(b)) N(b | m, s²) db ≈ exp(f_p(b̂_p)) / (s √H_p),  H_p = −f_p''(b̂_p).
-
-This is well defined (the Laplace marginal is bounded in s as s → 0: the term −log s is
-offset by −½ log H_p ≈ log s), matches the exact marginal to O(1/n_p) for a person with
-n_p moves (checked by quadrature in the tests), and needs one-dimensional Newton steps
-per person — vectorised over people: each costs one likelihood gradient with a β per
-trace, ℓ_p's second derivative by central differences of gradients (the Hessian in b is
-diagonal: people are independent given β). (m, log s) is found by Newton's method on the
-log marginal (derivatives by central differences, 2-D), its posterior approximated by a
-Gaussian (Laplace) there; given (m, s) each b_p's posterior is approximated by the
-Gaussian N(μ̃_p, 1/(λ_p + s⁻²)) of the person's likelihood curvature λ_p = −ℓ_p''(b̂_p)
-at her mode and the population prior (the draws of the fit).
+each one-dimensional integral by adaptive Gauss–Hermite quadrature
+(:func:`population_log_marginal`, :data:`QUADRATURE_NODES` nodes) at the person's
+conditional mode b̂_p(m, s) = argmax_b f_p(b), f_p(b) = ℓ_p(b) − (b − m)² / (2 s²), scaled
+by her curvature H_p = −f_p''(b̂_p); one node is Laplace's method,
+exp(f_p(b̂_p)) / (s √H_p). This is well defined (bounded as s → 0), and matches
+brute-force quadrature to about 10⁻³ nats per person with 60–110 moves each (the tests;
+Laplace alone is off by ~10⁻² there, and far more for a person whose every move is
+optimal: her likelihood is a plateau in log β, not a peak). The b̂_p come from
+one-dimensional Newton steps vectorised over people; on the exact depth-0 path ℓ_p and
+its first two derivatives are in closed form (one pass over the moves,
+:meth:`~.exact.ExactLikelihood.log_marginal_derivs`), elsewhere ℓ_p' by autograd and ℓ_p''
+by central differences of it (the Hessian in b is diagonal: people are independent
+given β) — but :func:`applies` keeps this fit to the exact depth-0 path. (m, log s) is
+found by Newton's method on the log marginal (derivatives by central differences, 2-D),
+its posterior approximated by a Gaussian there (Laplace); given (m, s) each b_p's
+posterior is approximated by the Gaussian N(μ̃_p, 1/(λ_p + s⁻²)) of her likelihood's
+curvature λ_p = −ℓ_p''(b̂_p) at her mode and the population prior (the fit's draws: a
+Gaussian at the mode, whose mean is off the exact conditional mean by the posterior's
+skew, about 0.2 sd with 60–110 moves).
 """
 
 from __future__ import annotations
