@@ -11,7 +11,8 @@ the traces are split over three JSON Lines files. Measured, each in a fresh proc
 1. the numpy reference: reads the same files, rebuilds each maze's move table from its
    layout, solves Q* by value iteration and maximises Σ log softmax(β Q*) over β by
    Newton's method (this file's ``--numpy-mle`` mode);
-2. ``pfhdp fit-beta FILES --models DIR --method map`` (one β);
+2. ``python -c "import torch"`` (the floor of any torch program), then
+   ``pfhdp fit-beta FILES --models DIR --method map`` (one β; no ``--plot``);
 3. the same with ``--per-person`` (one β per person, hierarchical prior);
 4. a ≈ 50 MB trace file of the same mazes (``--big-mb``) through ``pfhdp fit-beta``.
 
