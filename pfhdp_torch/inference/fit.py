@@ -30,18 +30,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import pyro
-import pyro.distributions as dist
 import torch
-from pyro.infer import SVI, Trace_ELBO, TraceEnum_ELBO
-from pyro.infer.autoguide import AutoDelta, AutoNormal, init_to_median
-from pyro.optim import ClippedAdam
+import torch.distributions as dist  # Pyro's Normal/HalfNormal are these (same log_prob)
 
 from .._numerics import flush_denormal
 from ..config import ModelConfig
 from ..errors import FitError, RationalityUnidentifiedWarning
 from ..planning import BeliefSpacePlanner, value_iteration
-from ..robot import BayesianRobot
 from .likelihood import group_log_likelihood
 from .model import BetaModel, TrackerSettings
 from .traces import TraceSet
@@ -260,8 +255,9 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
 
     When nothing in the likelihood depends on the human's tracker (depth 0, |Θ| = 1 or a
     one-action robot) the model is an :class:`~.exact.ExactBetaModel`: no tracker, moves
-    packed over every game of the traces (``cfg`` may then map each game to its model
-    file)."""
+    packed over every game of the traces. Otherwise, for traces of several games (``cfg``
+    mapping each game to its model file), a :class:`~.model.MultiGameBetaModel`: each
+    game's own model on its traces, their log-likelihoods summed."""
     from .exact import build_exact_model
 
     exact = build_exact_model(traces, cfg, theta_known=theta_known, per_person=per_person,
@@ -269,9 +265,11 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                               prior_scale=prior_scale)
     if exact is not None:
         return exact
-    if not isinstance(cfg, ModelConfig):
-        raise FitError("traces of several games can be fitted together only when the "
-                       "likelihood needs no tracker (depth 0, |Θ| = 1 or a one-action robot)")
+    if not isinstance(cfg, ModelConfig):  # several games: one model per game, summed
+        return _build_multi_game(traces, cfg, theta_known=theta_known, per_person=per_person,
+                                 share_beta=share_beta, prior_loc=prior_loc,
+                                 prior_scale=prior_scale, num_particles=num_particles,
+                                 tracker=tracker, seed=seed)
     game = traces.game
     depth_h = cfg.human.depth
     depth_r = _uniform(traces, "robot", "depth", cfg.robot_depth)
@@ -284,6 +282,8 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                                                                   qstar=qstar, **opts)
     default_br = cfg.robot_beta
     beta_r = torch.tensor([t.robot.get("beta_r", default_br) for t in traces], dtype=game.dtype)
+    from ..robot import BayesianRobot
+
     robot = BayesianRobot(plan_r, beta_r=float(beta_r[0]), soft_rationality=lam, human_model=hm)
     if tracker is None:
         kappa = _uniform(traces, "tracker", "kappa", cfg.tracker.kappa)
@@ -301,6 +301,31 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
     return BetaModel(traces, plan_h, robot, tracker=tracker, beta_r=beta_r,
                      theta_known=theta_known, per_person=per_person, share_beta=share_beta,
                      prior_loc=prior_loc, prior_scale=prior_scale)
+
+
+def _build_multi_game(traces: TraceSet, cfg, *, theta_known, per_person, share_beta,
+                      prior_loc, prior_scale, num_particles, tracker, seed):
+    """A :class:`~.model.MultiGameBetaModel` over traces of several games whose likelihood
+    needs the tracker: each game's :func:`build_beta_model` (its own model file's planner,
+    robot and tracker settings) on its traces, one β (or one per person) across them."""
+    from .datasets import common_setting
+    from .model import MultiGameBetaModel
+
+    configs = dict(cfg)
+    missing = [k for k in traces.games if k not in configs]
+    if missing:
+        raise FitError(f"no model file for game(s) {missing[:5]} of the traces")
+    used = {k: configs[k] for k in traces.games}
+    depth = common_setting(used, "human", "depth")  # one human model for every game
+    common_setting(used, "human", "robot_model")
+    parts = {k: build_beta_model(sub, configs[k], theta_known=theta_known,
+                                 share_beta=share_beta, prior_loc=prior_loc,
+                                 prior_scale=prior_scale, num_particles=num_particles,
+                                 tracker=tracker, seed=seed)
+             for k, sub in traces.by_game().items()}
+    return MultiGameBetaModel(traces, parts, depth=depth, theta_known=theta_known,
+                              per_person=per_person, share_beta=share_beta,
+                              prior_loc=prior_loc, prior_scale=prior_scale)
 
 
 # ------------------------------------------------------------------ fitting
@@ -337,10 +362,14 @@ def _log_joint(model: BetaModel, v: torch.Tensor, *, seed: int | None = None) ->
 
 
 def _optimise(model: BetaModel, guide, *, num_steps: int, lr: float, progress) -> list[float]:
+    from pyro.infer import SVI, Trace_ELBO, TraceEnum_ELBO
+    from pyro.optim import ClippedAdam
+
     # θ̂ is summed out exactly by TraceEnum_ELBO; observed (theta_known) nothing is left to
     # enumerate and the plain ELBO is the same objective
     # (the exact model sums θ̂ out inside its factor: nothing to enumerate either)
-    plain = model.theta_known or getattr(model, "lik", None) is not None
+    plain = (model.theta_known or getattr(model, "lik", None) is not None
+             or getattr(model, "factor_only", False))
     elbo = Trace_ELBO() if plain else TraceEnum_ELBO(max_plate_nesting=2)
     optim = ClippedAdam({"lr": lr, "lrd": 0.02 ** (1 / max(num_steps, 1)), "clip_norm": 10.0})
     svi = SVI(model, guide, optim, elbo)
@@ -457,8 +486,11 @@ def _grid_eval(model: BetaModel, u: torch.Tensor, progress, *, done: int, total:
     tables = []
     for i, ui in enumerate(u.tolist()):
         beta = math.exp(ui)
+        # a shared β re-runs the tracker at every point, with the same random numbers
+        # (the smooth density NUTS and MAP use, not fresh noise per point)
         tab = model.log_lik_table(beta if not model.share_beta else
-                                  torch.tensor(beta, dtype=model.game.dtype))
+                                  torch.tensor(beta, dtype=model.game.dtype),
+                                  seed=model.settings.seed if model.share_beta else None)
         tables.append(tab)
         prior = dist.Normal(torch.tensor(mu, dtype=torch.float64), sd).log_prob(torch.tensor(ui))
         logp[i] = prior + model.log_marginal(tab).sum().double()
@@ -535,8 +567,10 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         per_person: one β per person, hierarchical prior (MAP/SVI only).
         share_beta: the robot's model of the human has the human's β (β_R = β).
         prior_loc, prior_scale: μ₀, σ₀ of the LogNormal prior of β.
-        num_steps: optimisation steps (default 300 for MAP, 600 for SVI).
-        lr: Adam learning rate (decayed 50× over the run).
+        num_steps: optimisation steps (default 100 for MAP, 400 for SVI).
+        lr: Adam learning rate (decayed 50× over the run). (Neither is used by the MAP of
+            one shared β, ``share_beta`` without ``per_person``: a Newton–secant search
+            on log β through the tracker, :func:`_fit_shared_map`.)
         num_particles: N_b of the fit's tracker (default: the traces' recorded N_b).
         tracker: full tracker settings (overrides ``num_particles``).
         grid_size, grid_width: grid points (default 201; 41 with ``share_beta``) over
@@ -549,8 +583,12 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
             chains (run one after the other).
 
     ``traces`` may span several games (each trace's ``model``); ``cfg`` is then
-    ``{game key: ModelConfig}`` and the likelihood must need no tracker (depth 0,
-    |Θ| = 1 or a one-action robot): one likelihood, one posterior across the games.
+    ``{game key: ModelConfig}``: one likelihood, one posterior across the games — the
+    exact tracker-free one when no game needs the tracker (depth 0, |Θ| = 1 or a
+    one-action robot), else the sum of each game's tracker likelihood
+    (:class:`~.model.MultiGameBetaModel`). With ``per_person`` and ``method="map"`` on the
+    exact depth-0 path the population (m, log s) is fitted by empirical Bayes
+    (:mod:`.hierarchical`).
     Returns:
         :class:`FitResult`.
     """
@@ -660,6 +698,14 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                    num_draws, seed, progress) -> _Posterior:
     """MAP (AutoDelta, then the Laplace approximation on the unconstrained latents) or
     SVI (AutoNormal) on the enumerated Pyro model."""
+    from . import hierarchical
+
+    if method == "map" and hierarchical.applies(model):
+        return _fit_per_person_map(model, g, num_draws=num_draws, progress=progress)
+    if (method == "map" and model.share_beta and not model.per_person
+            and getattr(model, "lik", None) is None
+            and not getattr(model, "factor_only", False)):  # β through the tracker
+        return _fit_shared_map(model, g, num_draws=num_draws, progress=progress)
     steps = num_steps or (100 if method == "map" else 400)
     v0 = _exact_newton_start(model) if method == "map" else None
     if v0 is not None:  # the exact one-β objective: Newton's mode, no Adam needed
@@ -669,10 +715,14 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                                        progress=progress)
     diag: dict = {"elbo_final": elbo[-1] if elbo else None}
     notes: list[str] = []
+    if method == "map" and model.per_person:
+        notes.append("per-person MAP by Adam on the joint mode in the non-centred "
+                     "coordinates (the likelihood needs the planner or the tracker): the "
+                     "population location exp(m) is poorly determined there; the "
+                     "per-person β are the reliable part (docs/datasets.md)")
     if method == "map":
         v_hat, v, cov = _laplace(model, v0, notes)
-        draws_u = _mvn_draws(torch.distributions.MultivariateNormal(v.double(), cov.double()),
-                             num_draws, g)
+        draws_u = _mvn_draws(v.double(), cov.double(), num_draws, g)
         diag["laplace_sd"] = cov.diagonal().sqrt().tolist()
         point_trace = model.beta_per_trace(_unpack(model, v_hat))
         point = math.exp(float(v_hat[0]))
@@ -692,6 +742,182 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                       diag=diag, notes=notes, elbo=elbo)
 
 
+def _fit_per_person_map(model: BetaModel, g: torch.Generator, *, num_draws: int,
+                        progress) -> _Posterior:
+    """Per-person β on the exact depth-0 likelihood: the population (m, log s) at the mode
+    of its marginal posterior with the people integrated out (adaptive Gauss–Hermite),
+    each person's β at her conditional mode given it; draws from the Laplace
+    approximation of (m, log s) and each person's Gaussian given it
+    (:mod:`.hierarchical`, where the module docstring says why not the joint mode)."""
+    from .hierarchical import fit_population
+
+    fit = fit_population(model, progress=progress)
+    notes: list[str] = []
+    dtype = model.game.dtype
+    v = fit.v.double()
+    cov = fit.cov
+    if cov is None:
+        notes.append("the marginal posterior of the population (m, log s) is not concave at "
+                     "its mode; its interval falls back to the prior's spread")
+        cov = torch.diag(torch.tensor([model.prior_scale ** 2, 1.0], dtype=torch.float64))
+    if not fit.converged:
+        notes.append("Newton's method on the population (m, log s) did not converge")
+    ms = _mvn_draws(v, cov, num_draws, g)  # [draw, 2]: m, log s
+    s = ms[:, 1].exp()
+    mean, sd = fit.person_posterior(ms[:, 0], s)
+    b = mean + sd * torch.randn(mean.shape, generator=g, dtype=torch.float64)
+    draws_u = torch.cat([ms, (b - ms[:, :1]) / s[:, None]], 1)  # (m, log s, z)
+    s_hat = math.exp(float(v[1]))
+    v_hat = torch.cat([v, (fit.b.double() - v[0]) / s_hat]).to(dtype)
+    point_trace = fit.b.exp()[model.person_index].to(dtype)
+    diag = {"per_person_fit": "empirical Bayes: (m, log s) at the mode of their marginal "
+                              "posterior, the people integrated out by adaptive "
+                              "Gauss-Hermite quadrature",
+            "laplace_sd": cov.diagonal().sqrt().tolist(), "population_newton_steps": fit.steps,
+            "log_beta_scale": s_hat}
+    # θ̂ at the point estimate; no importance-sampling ESS: with 2 + P latents it is not
+    # informative from a few dozen draws (and would cost 2 likelihoods per draw)
+    with torch.no_grad():
+        theta_post = model.theta_posterior(model.log_lik_table(point_trace))
+    _, mean_b, lo, hi = _interval_normal(float(v[0]), math.sqrt(float(cov[0, 0])))
+    return _Posterior(point=math.exp(float(v[0])), mean=mean_b, lo=lo, hi=hi,
+                      draws_u=draws_u, theta_post=theta_post, point_trace=point_trace,
+                      v_point=v_hat, diag=diag, notes=notes)
+
+
+def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, progress,
+                    max_evals: int = 20) -> _Posterior:
+    """MAP of one β shared by the human and the robot's model of her (β_R = β), through
+    the tracker, and its Laplace interval.
+
+    With the tracker's random numbers held fixed (``model.settings.seed``, common random
+    numbers, as for NUTS and the grid) the AutoDelta objective F(u) = log p(u, data) − u
+    (the log density of β at β = eᵘ) is a deterministic function of u = log β, smooth
+    but for small jumps where a resampling ancestor flips (≈ 0.1 nats, F′ by ≈ 1–3, on
+    ChefWorld 4 × 3 with 10 × 200 steps: the mode is defined to ≈ 5 % of the posterior
+    sd, the precision the search stops at), and its derivative F′(u) comes from one
+    backward pass through the planner and the tracker.
+    The mode is the root of F′, found by safeguarded Newton–secant steps
+    (:func:`_maximise_1d`: each step takes one gradient; the curvature is the secant
+    slope of the last two gradients) from the mode of the cheap model with β_R fixed at
+    the traces' recorded value (:func:`_shared_start`). The Laplace approximation is
+    N(û, (−F″(û))⁻¹) centred at the AutoDelta mode (as for the per-person shared-β
+    MAP), F″ by central differences of gradients over ± half a posterior sd (two more
+    passes). On ChefWorld 4 × 3, 10 traces × 200 steps: 3–5 passes through the tracker
+    instead of an optimiser's hundred."""
+    seed = model.settings.seed
+    dtype = model.game.dtype
+
+    def f(x):
+        return _log_joint(model, x, seed=seed) - x[0]  # AutoDelta objective, [1] → 0-d
+
+    losses: list[float] = []
+
+    def value_and_grad(u: float) -> tuple[float, float]:
+        x = torch.tensor([u], dtype=dtype, requires_grad=True)
+        fx = f(x)
+        (gx,) = torch.autograd.grad(fx, x)
+        losses.append(-float(fx.detach()))
+        if progress is not None:
+            progress(len(losses), max_evals, losses[-1])
+        return float(fx.detach()), float(gx[0])
+
+    notes: list[str] = []
+    u0, h0 = _shared_start(model)
+    u_hat, ok, info = _maximise_1d(value_and_grad, u0, h0, max_evals=max_evals)
+    if not ok:
+        notes.append(f"the shared-β MAP search did not converge in {info['evals']} gradient "
+                     f"evaluations (last step {info['step']:.3g}); the estimate is its last "
+                     "iterate")
+    v_hat = torch.tensor([u_hat], dtype=dtype)
+    # central differences over ± half the sd (at least 0.02): wider than the jumps of F′
+    h = min(max(0.5 / math.sqrt(-info["curvature"]), 0.02), 0.5)
+    H = _hessian(lambda x: _log_joint(model, x, seed=seed), v_hat, h=h)
+    if progress is not None:  # done: the search's gradients and the curvature's two
+        progress(len(losses) + 2, len(losses) + 2, losses[-1] if losses else None)
+    if bool(torch.isfinite(H).all()) and float(H[0, 0]) < 0:
+        cov = torch.linalg.inv(-H.double())
+    else:
+        notes.append("the log posterior is not concave at the mode; the interval falls "
+                     "back to the prior's spread")
+        cov = torch.eye(1, dtype=torch.float64) * model.prior_scale ** 2
+    sd = math.sqrt(float(cov[0, 0]))
+    draws_u = u_hat + sd * torch.randn(num_draws, 1, generator=g, dtype=torch.float64)
+    _, mean, lo, hi = _interval_normal(u_hat, sd)
+    point_trace = model.beta_per_trace(_unpack(model, v_hat))
+    with torch.no_grad():
+        theta_post = model.theta_posterior(model.log_lik_table(point_trace, seed=seed))
+    diag = {"elbo_final": losses[-1] if losses else None, "laplace_sd": [sd],
+            "start_log_beta": u0, "gradient_evaluations": info["evals"] + 2,
+            "tracker_seed": seed}
+    return _Posterior(point=math.exp(u_hat), mean=mean, lo=lo, hi=hi, draws_u=draws_u,
+                      theta_post=theta_post, point_trace=point_trace, v_point=v_hat,
+                      diag=diag, notes=notes, elbo=losses)
+
+
+def _shared_start(model: BetaModel) -> tuple[float, float | None]:
+    """A start for the shared-β search: the AutoDelta mode of the same traces with β_R
+    fixed at the recorded robot setting (one no-grad tracker run; each evaluation then
+    costs a planner pass only): the best of a coarse scan of log β over the prior's ± 5
+    sd, polished by :func:`_newton`. Returns ``(u₀, curvature F″(u₀) or None)``."""
+    fixed = BetaModel(model.traces, model.planner, model.robot, tracker=model.settings,
+                      beta_r=model.beta_r, theta_known=model.theta_known,
+                      prior_loc=model.prior_loc, prior_scale=model.prior_scale)
+    u = torch.linspace(model.prior_loc - 5 * model.prior_scale,
+                       model.prior_loc + 5 * model.prior_scale, 21, dtype=model.game.dtype)
+    with torch.no_grad():
+        lp = torch.stack([_log_joint(fixed, x.reshape(1)) - x for x in u])
+    v0 = u[int(lp.argmax())].reshape(1)
+    v, H, ok = _newton(fixed, v0, delta=True, steps=20)
+    if ok and bool(torch.isfinite(v).all()):
+        return float(v[0]), float(H[0, 0])
+    return float(v0[0]), None
+
+
+def _maximise_1d(value_and_grad, u0: float, h0: float | None, *, max_evals: int = 20,
+                 rtol: float = 0.05, max_step: float = 1.0):
+    """Maximise a 1-D function F from its derivative: safeguarded Newton–secant iteration
+    on F′(u) = 0.
+
+    ``value_and_grad(u) → (F(u), F′(u))``. The curvature c is the secant slope of the last
+    two derivatives when they lie at least 0.1 local sd (s = 1/√−c) apart and the slope is
+    negative; before that ``h0`` (e.g. from a cheaper model), else −1. A bracket [lo, hi]
+    with F′(lo) > 0 > F′(hi) is kept; a Newton step leaving it bisects the bracket instead,
+    and no step is longer than ``max_step``. Converged when the step is below ``rtol`` · s
+    or the bracket is narrower than 2 ``rtol`` · s: F need be smooth only on the scale of
+    s (the shared-β objective with fixed tracker randomness jumps by ~0.1 nats where a
+    resampling ancestor flips). Returns ``(u, converged, {"evals": n, "step": last
+    step})``.
+    """
+    lo, hi = -math.inf, math.inf
+    curv = h0 if (h0 is not None and h0 < 0) else -1.0
+    u, prev, step = float(u0), None, math.inf
+    for n in range(1, max_evals + 1):
+        _, gu = value_and_grad(u)
+        if not math.isfinite(gu):
+            return u, False, {"evals": n, "step": step, "curvature": curv,
+                              "reason": "non-finite gradient"}
+        if gu > 0:
+            lo = max(lo, u)
+        else:
+            hi = min(hi, u)
+        if prev is not None and abs(u - prev[0]) >= 0.1 / math.sqrt(-curv):
+            slope = (gu - prev[1]) / (u - prev[0])
+            if slope < 0:
+                curv = slope
+        sd = 1.0 / math.sqrt(-curv)
+        step = max(-max_step, min(max_step, -gu / curv))
+        new = u + step
+        if not lo < new < hi and math.isfinite(lo) and math.isfinite(hi):
+            new = 0.5 * (lo + hi)  # (a step follows F′'s sign: only a finite side is left)
+            step = new - u
+        prev = (u, gu)
+        if abs(step) < rtol * sd or hi - lo < 2 * rtol * sd:
+            return new, True, {"evals": n, "step": step, "curvature": curv}
+        u = new
+    return u, False, {"evals": max_evals, "step": step, "curvature": curv}
+
+
 def _exact_newton_start(model: BetaModel):
     """The AutoDelta mode of one β on the exact, tracker-free likelihood (deterministic and
     smooth in log β) by Newton's method from the prior median, or ``None`` (then Adam
@@ -708,6 +934,9 @@ def _run_autoguide(model: BetaModel, method: str, *, steps: int, lr: float, seed
     """Adam on the ELBO of an AutoDelta (``map``) or AutoNormal (``svi``) guide (θ̂ summed
     out by ``TraceEnum_ELBO``). Returns (unconstrained location ``[dim]``, scale ``[dim]``
     or ``None``, the loss per step)."""
+    import pyro
+    from pyro.infer.autoguide import AutoDelta, AutoNormal, init_to_median
+
     dtype = model.game.dtype
     pyro.set_rng_seed(seed)
     with pyro.get_param_store().scope():
@@ -777,6 +1006,7 @@ def _fit_nuts(model: BetaModel, g: torch.Generator, *, seed: int, progress,
     With ``share_beta`` the tracker re-runs at every β with its random numbers held
     fixed (common random numbers), so the potential is a deterministic, smooth function
     of β, as Hamiltonian Monte Carlo needs."""
+    import pyro
     from pyro.infer.mcmc import MCMC, NUTS
 
     dtype = model.game.dtype
@@ -880,9 +1110,21 @@ def _to_unconstrained(name: str, value: torch.Tensor) -> torch.Tensor:
     return value.detach()
 
 
-def _mvn_draws(mvn, n: int, g: torch.Generator) -> torch.Tensor:
-    z = torch.randn(n, mvn.loc.shape[-1], generator=g, dtype=torch.float64)
-    return mvn.loc + z @ mvn.scale_tril.T
+# (torch.distributions.MultivariateNormal would do, but its first use imports SymPy
+# through torch's shape checks: about a second of start-up)
+def _mvn_draws(loc: torch.Tensor, cov: torch.Tensor, n: int, g: torch.Generator
+               ) -> torch.Tensor:
+    """``n`` draws of N(loc, cov) ``[n, dim]``: loc + L z, L L^T = cov, z ~ N(0, I)."""
+    z = torch.randn(n, loc.shape[-1], generator=g, dtype=torch.float64)
+    return loc + z @ torch.linalg.cholesky(cov).T
+
+
+def _mvn_log_prob(x: torch.Tensor, loc: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
+    """log N(x | loc, cov) for x ``[n, dim]``: −½ (k log 2π + |L⁻¹(x − loc)|²) − log det L."""
+    L = torch.linalg.cholesky(cov)
+    white = torch.linalg.solve_triangular(L, (x - loc).T, upper=False)  # [dim, n]
+    k = loc.shape[-1]
+    return -0.5 * (k * math.log(2 * math.pi) + white.pow(2).sum(0)) - L.diagonal().log().sum()
 
 
 def _draw_dict(model: BetaModel, draws_u: torch.Tensor) -> dict:
@@ -930,8 +1172,7 @@ def _kish(logp: torch.Tensor, sub: torch.Tensor, draws_u: torch.Tensor):
     draws (the Laplace or AutoNormal approximation)."""
     mu = draws_u.mean(0)
     cov = torch.atleast_2d(torch.cov(draws_u.T))
-    q = torch.distributions.MultivariateNormal(mu, cov + 1e-12 * torch.eye(len(mu),
-                                                                           dtype=mu.dtype))
-    lw = logp - q.log_prob(sub.double())
+    lw = logp - _mvn_log_prob(sub.double(), mu, cov + 1e-12 * torch.eye(len(mu),
+                                                                      dtype=mu.dtype))
     w = torch.softmax(lw, 0)
     return float(1.0 / (w * w).sum()), int(len(lw))
