@@ -7,8 +7,8 @@ import math
 
 from ._numerics import MAX_RATIONALITY
 
-__all__ = ["add_run_options", "bounded_float", "finite_float", "positive_float",
-           "positive_int", "rationality", "seed_int"]
+__all__ = ["add_device_option", "add_run_options", "bounded_float", "device_arg",
+           "finite_float", "positive_float", "positive_int", "rationality", "seed_int"]
 
 #: seeds are 64-bit signed integers (torch generators, CSV and JSON readers all take them)
 SEED_MIN, SEED_MAX = -(1 << 63), (1 << 63) - 1
@@ -86,3 +86,21 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
                              "PFHDP_NUM_THREADS, else 1 for small workloads)")
     parser.add_argument("--force", action="store_true",
                         help="run even when the estimated memory or time is above the limit")
+
+
+def device_arg(text: str):
+    """A torch device available on this machine (``cpu``, ``cuda``, ``cuda:N``, ``mps``),
+    checked when the arguments are parsed, before any computation."""
+    from .devices import canonical_device, device_problem
+
+    problem = device_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(f"{text}: {problem}")
+    return canonical_device(text)
+
+
+def add_device_option(parser: argparse.ArgumentParser) -> None:
+    """``--device``, for the subcommands that compute."""
+    parser.add_argument("--device", type=device_arg, default=None,
+                        help="where to compute: cpu (default), cuda, cuda:N or mps; the "
+                             "same seeds give the same random draws on every device")

@@ -25,9 +25,15 @@ def tie_tolerance(m: torch.Tensor) -> torch.Tensor:
     return (TIE_ULPS * torch.finfo(m.dtype).eps) * m.abs().clamp_min(1.0)
 
 
-def episode_uniforms(generators, dtype, shape: tuple[int, ...] = ()) -> torch.Tensor:
-    """U[0, 1) draws of ``shape`` per episode, each from its own generator, ``[batch, *shape]``."""
-    return torch.stack([torch.rand(shape, generator=g, dtype=dtype) for g in generators])
+def episode_uniforms(generators, dtype, shape: tuple[int, ...] = (),
+                     device: torch.device | None = None) -> torch.Tensor:
+    """U[0, 1) draws of ``shape`` per episode, each from its own generator, ``[batch, *shape]``.
+
+    Drawn where the generators are (the CPU for :func:`make_generators`'s) and then moved
+    to ``device``: the same seeds give the same numbers on every device."""
+    u = torch.stack([torch.rand(shape, generator=g, dtype=dtype, device=g.device)
+                     for g in generators])
+    return u if device is None else u.to(device)
 
 
 def _denormals_flushed() -> bool:

@@ -1,6 +1,6 @@
 """``pfhdp`` command line: thin wrappers over library functions.
 
-    pfhdp simulate MODEL [--algo pfhdp] [--steps 200] [--seeds 10] --out DIR
+    pfhdp simulate MODEL [--algo pfhdp] [--steps 200] [--seeds 10] [--device cpu] --out DIR
 
 Bad arguments or a malformed model file print one line ``pfhdp: error: …`` and exit
 with code 2; nothing is written then. Output paths are checked before the computation;
@@ -15,7 +15,7 @@ import argparse
 import sys
 from functools import partial
 
-from ._argtypes import add_run_options
+from ._argtypes import add_device_option, add_run_options
 from ._argtypes import positive_int as _positive_int
 from ._argtypes import rationality as _rationality
 from ._argtypes import seed_int as _seed_int
@@ -53,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "docs/traces.md) for pfhdp fit-beta")
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_run_options(s)
+    add_device_option(s)
     for mod in _command_modules():
         mod.add_parser(sub)
     return p
@@ -115,7 +116,7 @@ def _simulate(args) -> int:
         raise ValueError(f"--seed-start {args.seed_start} with --seeds {args.seeds} gives "
                          f"seeds up to {last}, above the largest seed 2**63 - 1")
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
-    game = cfg.build_game()
+    game = cfg.build_game(device=args.device)
     tracked = args.algo in ("pfhdp", "pfhdp-d0")
     depth_h = 0 if args.algo == "pfhdp-d0" else cfg.human.depth
     depth_r = 0 if args.algo == "pfhdp-d0" else cfg.robot_depth
@@ -134,6 +135,7 @@ def _simulate(args) -> int:
     with tqdm(total=steps, desc=f"{cfg.name} {args.algo}", unit="step",
               disable=args.no_progress or None, file=sys.stderr, leave=False) as bar:
         result = simulate(agents, steps=steps, seeds=seeds, progress=bar.update)
+    result = result.cpu()  # files and plots are written from CPU tensors
     rows = metrics_rows(result, algo=args.algo, game=agents.game)
     summary = summarize(result, algo=args.algo, game=agents.game)
     summary.update({"model": cfg.name, "beta": agents.human.beta.item(),
@@ -147,7 +149,7 @@ def _simulate(args) -> int:
     if traces_path is not None:
         from .inference.traces import traces_from_result, write_traces
 
-        traces = traces_from_result(result, game=agents.game, model=cfg.name,
+        traces = traces_from_result(result, game=agents.game.cpu(), model=cfg.name,
                                     robot=agents.robot, tracker=agents.tracker)
         n_traces = len(traces)
         fmt = "csv" if traces_path.suffix.lower() == ".csv" else "jsonl"

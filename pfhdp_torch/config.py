@@ -55,6 +55,7 @@ import tomllib
 import torch
 
 from ._numerics import MAX_RATIONALITY
+from .devices import resolve_device
 from .errors import GameValidationError, ModelFileError
 from .game import CIRLGame
 from .planning.belief_q import DEFAULT_ROBOT_MODEL, ROBOT_MODELS
@@ -148,9 +149,13 @@ class ModelConfig:
     run: RunConfig = field(default_factory=RunConfig)
     path: Path | None = None
 
-    def build_game(self, dtype: torch.dtype | None = None) -> CIRLGame:
-        """The game of this model file."""
+    def build_game(self, dtype: torch.dtype | None = None, *,
+                   device: torch.device | str | None = None) -> CIRLGame:
+        """The game of this model file, with floating tensors of ``dtype`` (default:
+        torch's) on ``device`` (default: the CPU); every module built on it follows."""
         where = self.path or self.name
+        if device is not None:
+            device = resolve_device(device, where="build_game(device=…)")
         params = dict(self.game)
         env = params.pop("env")
         try:
@@ -163,6 +168,7 @@ class ModelConfig:
                 game = make_game(env, **params)
                 if dtype is not None:
                     game = game.to(dtype)
+            game = game.to(device=device)
         except ModelFileError:
             raise
         except (GameValidationError, ValueError, TypeError) as exc:

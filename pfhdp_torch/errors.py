@@ -18,6 +18,7 @@ __all__ = [
     "FitError",
     "OutputPathError",
     "ResourceLimitError",
+    "DeviceError",
 ]
 
 
@@ -63,3 +64,8 @@ class OutputPathError(PFHDPError, ValueError):
 class ResourceLimitError(PFHDPError, ValueError):
     """A run would need more memory or time than the limit; the message names the setting
     that drives the estimate (``--force`` runs it anyway)."""
+
+
+class DeviceError(PFHDPError, ValueError):
+    """A device (``--device``, ``device=``) is not a valid torch device or is not
+    available on this machine; the message names the flag or argument."""

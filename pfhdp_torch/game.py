@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from .devices import canonical_device
 from .errors import GameValidationError
 
 __all__ = ["CIRLGame"]
@@ -74,6 +75,12 @@ def _check_successors(ns: torch.Tensor, S: int) -> None:
         )
 
 
+#: the tensor fields of a game (all on one device); the floating ones follow its dtype
+_TENSOR_FIELDS = ("reward", "next_state", "next_prob", "terminal", "initial", "prior",
+                  "theta_features")
+_FLOAT_FIELDS = ("next_prob", "reward", "initial", "prior", "theta_features")
+
+
 @dataclass(frozen=True, eq=False)
 class CIRLGame:
     """A finite CIRL game built from tensors and validated at construction.
@@ -124,6 +131,7 @@ class CIRLGame:
         theta_features: torch.Tensor | None = None,
         name: str = "game",
         dtype: torch.dtype | None = None,
+        device: torch.device | str | None = None,
         **labels,
     ) -> CIRLGame:
         """Build and validate a game.
@@ -142,8 +150,12 @@ class CIRLGame:
             prior: ``[theta]``; defaults to uniform.
             gamma: discount γ.
             theta_features: φ ``[theta, k]``; defaults to the identity (one-hot).
+            dtype: floating dtype of the game (default: the reward's, or torch's default).
+            device: where every tensor of the game lives (default: the reward's device);
+                the tensors given are moved there.
         """
-        reward = torch.as_tensor(reward)
+        reward = torch.as_tensor(reward, device=device)
+        device = reward.device
         if not reward.is_floating_point():
             reward = reward.to(torch.get_default_dtype())
         if dtype is not None:
@@ -160,7 +172,7 @@ class CIRLGame:
         if next_prob is not None and next_state is None:
             raise GameValidationError("next_prob= needs next_state= (the sparse form)")
         if next_state is not None:
-            ns = torch.as_tensor(next_state)
+            ns = torch.as_tensor(next_state, device=device)
             if ns.is_floating_point() or ns.dtype == torch.bool:
                 raise GameValidationError(
                     f"next_state must be an integer tensor, but has dtype {ns.dtype}"
@@ -174,9 +186,9 @@ class CIRLGame:
                     )
                 _check_successors(ns, S)
                 ns = ns.unsqueeze(-1)
-                prob = torch.ones(S, AH, AR, 1, dtype=dtype)
+                prob = torch.ones(S, AH, AR, 1, dtype=dtype, device=device)
             else:
-                prob = torch.as_tensor(next_prob).to(dtype)
+                prob = torch.as_tensor(next_prob, device=device).to(dtype)
                 if ns.dim() != 4 or tuple(ns.shape[:3]) != (S, AH, AR):
                     raise GameValidationError(
                         "with next_prob, next_state must have shape [state, action_h, "
@@ -191,7 +203,7 @@ class CIRLGame:
                 _check_successors(ns, S)
             nxt = ns.long()
         else:
-            T = torch.as_tensor(transition).to(dtype)
+            T = torch.as_tensor(transition, device=device).to(dtype)
             if tuple(T.shape) != (S, AH, AR, S):
                 raise GameValidationError(
                     "transition must have shape [state, action_h, action_r, state_next] = "
@@ -201,24 +213,24 @@ class CIRLGame:
             K = max(int((T > 0).sum(-1).max()), 1)
             prob, nxt = T.topk(K, dim=-1)
             nxt = torch.where(prob > 0, nxt, torch.zeros_like(nxt))
-        terminal = (
-            torch.zeros(S, dtype=torch.bool) if terminal is None else torch.as_tensor(terminal)
-        )
+        terminal = (torch.zeros(S, dtype=torch.bool, device=device) if terminal is None
+                    else torch.as_tensor(terminal, device=device))
         if initial is None:
-            initial = torch.zeros(S, dtype=dtype)
+            initial = torch.zeros(S, dtype=dtype, device=device)
             initial[0] = 1
-        prior = torch.full((TH,), 1.0 / TH, dtype=dtype) if prior is None else prior
+        if prior is None:
+            prior = torch.full((TH,), 1.0 / TH, dtype=dtype, device=device)
         if theta_features is None:
-            theta_features = torch.eye(TH, dtype=dtype)
+            theta_features = torch.eye(TH, dtype=dtype, device=device)
         return cls(
             next_state=nxt,
             next_prob=prob,
             reward=reward,
             terminal=terminal,
-            initial=torch.as_tensor(initial).to(dtype),
-            prior=torch.as_tensor(prior).to(dtype),
+            initial=torch.as_tensor(initial, device=device).to(dtype),
+            prior=torch.as_tensor(prior, device=device).to(dtype),
             gamma=float(gamma),
-            theta_features=torch.as_tensor(theta_features).to(dtype),
+            theta_features=torch.as_tensor(theta_features, device=device).to(dtype),
             name=name,
             **labels,
         )
@@ -235,6 +247,12 @@ class CIRLGame:
             raise GameValidationError(
                 f"every dimension of reward must be ≥ 1, got shape {tuple(r.shape)}"
             )
+        for k in _TENSOR_FIELDS[1:]:
+            if getattr(self, k).device != r.device:
+                raise GameValidationError(
+                    f"every tensor of a game must be on one device, but reward is on "
+                    f"{r.device} and {k} on {getattr(self, k).device} (use game.to(device))"
+                )
         _check_finite("reward", r, ("s", "a_h", "a_r", "theta"))
         shape_ok = self.next_state.shape[:3] == (S, AH, AR)
         if not shape_ok or self.next_prob.shape != self.next_state.shape:
@@ -308,6 +326,11 @@ class CIRLGame:
         return self.reward.dtype
 
     @property
+    def device(self) -> torch.device:
+        """The device of every tensor of the game (and of everything built on it)."""
+        return self.reward.device
+
+    @property
     def is_deterministic(self) -> bool:
         return self.next_state.shape[-1] == 1
 
@@ -339,29 +362,51 @@ class CIRLGame:
         O(S² · A_H · A_R) memory: for small games and tests only; the library itself
         works on the sparse form (:meth:`transition_prob`, :meth:`successors`)."""
         S, AH, AR, _ = self.reward.shape
-        T = torch.zeros(S, AH, AR, S, dtype=self.dtype)
+        T = torch.zeros(S, AH, AR, S, dtype=self.dtype, device=self.device)
         return T.scatter_add_(-1, self.next_state, self.next_prob)
 
-    def to(self, dtype: torch.dtype) -> CIRLGame:
-        """The same game with floating tensors cast to ``dtype``."""
-        cast = {
-            k: getattr(self, k).to(dtype)
-            for k in ("next_prob", "reward", "initial", "prior", "theta_features")
-        }
-        # rows valid at the old precision are renormalised at the new one (round-off only)
-        for k in ("next_prob", "initial", "prior"):
-            cast[k] = cast[k] / cast[k].sum(-1, keepdim=True)
+    def to(self, *args, dtype: torch.dtype | None = None,
+           device: torch.device | str | None = None) -> CIRLGame:
+        """The same game on another device and/or with floating tensors cast to ``dtype``,
+        as ``Tensor.to``: ``game.to(torch.float64)``, ``game.to("cuda")``,
+        ``game.to(device=…, dtype=…)``.
+
+        A move to another device copies every tensor exactly. A cast renormalises the
+        distributions (next_prob, initial, prior) at the new precision (round-off only).
+        Returns ``self`` when neither the device nor the dtype is given.
+        """
+        for a in args:
+            if isinstance(a, torch.dtype):
+                dtype = a
+            else:
+                device = a
+        moved = {k: getattr(self, k) for k in _TENSOR_FIELDS}
+        if device is not None:
+            device = canonical_device(device)
+            if device == self.device and dtype is None:
+                return self
+            moved = {k: v.to(device) for k, v in moved.items()}
+        elif dtype is None:
+            return self
+        if dtype is not None:
+            for k in _FLOAT_FIELDS:
+                moved[k] = moved[k].to(dtype)
+            # rows valid at the old precision are renormalised at the new one
+            for k in ("next_prob", "initial", "prior"):
+                moved[k] = moved[k] / moved[k].sum(-1, keepdim=True)
         return CIRLGame(
-            next_state=self.next_state,
-            terminal=self.terminal,
             gamma=self.gamma,
             name=self.name,
             action_h_names=self.action_h_names,
             action_r_names=self.action_r_names,
             theta_names=self.theta_names,
             meta=dict(self.meta),
-            **cast,
+            **moved,
         )
+
+    def cpu(self) -> CIRLGame:
+        """The game on the CPU (``self`` when it is there already)."""
+        return self.to("cpu")
 
     def step(
         self, state: torch.Tensor, action_h: torch.Tensor, action_r: torch.Tensor,

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 import torch
@@ -71,6 +71,19 @@ class InteractionResult:
     theta_max: torch.Tensor
     policy: torch.Tensor
     seeds: tuple[int, ...] | None = None
+
+    def to(self, device: torch.device | str) -> InteractionResult:
+        """The same record with every tensor on ``device`` (``self`` when already there)."""
+        moved = {f.name: getattr(self, f.name).to(device) for f in fields(self)
+                 if isinstance(getattr(self, f.name), torch.Tensor)}
+        if all(moved[k] is getattr(self, k) for k in moved):
+            return self
+        return replace(self, **moved)
+
+    def cpu(self) -> InteractionResult:
+        """The record on the CPU, for writing files and plots (fields of a run come back
+        on the game's device)."""
+        return self.to("cpu")
 
     @property
     def belief_true(self) -> torch.Tensor:

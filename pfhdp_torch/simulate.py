@@ -21,6 +21,7 @@ import torch
 from .agents import Agents
 from .baselines import BUILDERS as _BASELINES
 from .config import ModelConfig
+from .devices import resolve_device
 from .errors import PlanningError
 from .game import CIRLGame
 from .human import BoltzmannHuman
@@ -74,7 +75,8 @@ ALGOS.update(_BASELINES)
 
 
 def build_agents(cfg: ModelConfig, *, algo: str = "pfhdp", beta: float | None = None,
-                 game: CIRLGame | None = None) -> Agents:
+                 game: CIRLGame | None = None,
+                 device: torch.device | str | None = None) -> Agents:
     """The game, human, robot and tracker of ``algo`` for a model file.
 
     Args:
@@ -82,13 +84,20 @@ def build_agents(cfg: ModelConfig, *, algo: str = "pfhdp", beta: float | None = 
         algo: one of :data:`ALGOS`.
         beta: overrides the human's β (and β_R unless the file sets ``robot.beta_r``).
         game: reuse an already built game.
+        device: where the agents compute (``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"mps"``);
+            the game is built there (or a given ``game`` moved there) and every module
+            takes its device from the game. Default: the given game's device, else the CPU.
     Raises:
+        DeviceError: ``device`` is not valid or not available here.
         PlanningError: naming the model file when its game cannot be planned (e.g. γ = 1
             without terminal states).
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; choose one of {sorted(ALGOS)}")
-    game = cfg.build_game() if game is None else game
+    if game is None:
+        game = cfg.build_game(device=device)
+    elif device is not None:
+        game = game.to(resolve_device(device, where="build_agents(device=…)"))
     try:
         return ALGOS[algo](cfg, game, beta)
     except PlanningError as exc:
@@ -108,11 +117,13 @@ def metrics_rows(result: InteractionResult, *, algo: str, game: CIRLGame) -> lis
     """One row per (seed, step): the per-step metrics of docs/model.md §5.
 
     Columns: ``algo, seed, step, theta, state, action_r, action_h, reward,
-    cumulative_reward, belief_true, discrepancy, difference, ess``.
+    cumulative_reward, belief_true, discrepancy, difference, ess``. Computed on the CPU
+    (a result on another device is copied first).
     """
+    result = result.cpu()
     bt = result.belief_true
     disc = result.discrepancy
-    diff = difference_theta(result.belief_r[:, 1:], result.theta, game.theta_features)
+    diff = difference_theta(result.belief_r[:, 1:], result.theta, game.theta_features.cpu())
     cum = result.reward.cumsum(-1)
     rows = []
     E, T = bt.shape
@@ -133,9 +144,11 @@ def metrics_rows(result: InteractionResult, *, algo: str, game: CIRLGame) -> lis
 
 
 def summarize(result: InteractionResult, *, algo: str, game: CIRLGame) -> dict:
-    """Final-step metrics, mean ± standard error over seeds, and convergence steps."""
+    """Final-step metrics, mean ± standard error over seeds, and convergence steps
+    (computed on the CPU, as :func:`metrics_rows`)."""
+    result = result.cpu()
     bt, disc = result.belief_true, result.discrepancy
-    diff = difference_theta(result.belief_r[:, 1:], result.theta, game.theta_features)
+    diff = difference_theta(result.belief_r[:, 1:], result.theta, game.theta_features.cpu())
     cum = result.reward.sum(-1)
 
     def ms(x):
