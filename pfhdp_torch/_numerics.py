@@ -38,7 +38,7 @@ def episode_uniforms(generators, dtype, shape: tuple[int, ...] = (),
 
 def _denormals_flushed() -> bool:
     # a subnormal float32 times one reads back as zero when the CPU flushes subnormals
-    x = torch.tensor([1e-40], dtype=torch.float32)
+    x = torch.tensor([1e-40], dtype=torch.float32, device="cpu")
     return bool((x * 1.0)[0] == 0)
 
 

@@ -55,7 +55,8 @@ class BoltzmannHuman(nn.Module):
         if not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta > 0):
             raise ValueError(f"beta must be a finite number > 0, got {beta!r}")
         self.planner = planner.with_robot_model(robot_model, soft_rationality)
-        log_beta = torch.tensor(math.log(beta), dtype=planner.game.dtype)
+        log_beta = torch.tensor(math.log(beta), dtype=planner.game.dtype,
+                                device=planner.game.device)
         if learn_beta:
             self.log_beta = nn.Parameter(log_beta)
         else:

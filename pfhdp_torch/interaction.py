@@ -104,6 +104,13 @@ def make_generators(seeds: int | Sequence[int]) -> tuple[list[torch.Generator], 
     return [torch.Generator().manual_seed(s) for s in seeds], seeds
 
 
+def _first_draws(probs: torch.Tensor, generators) -> torch.Tensor:
+    """One index per episode drawn from ``probs [n]`` with its generator, ``[batch]``
+    (on the generators' device, so the same seeds draw the same indices on any device)."""
+    return torch.stack([torch.multinomial(probs.to(g.device), 1, generator=g)[0]
+                        for g in generators])
+
+
 def final_policy(robot: BayesianRobot, belief: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """θ_max (Eq. 17) and π_R*(s, b_R, θ_max) for every state (Eq. 18).
 
@@ -119,7 +126,8 @@ def final_policy(robot: BayesianRobot, belief: torch.Tensor) -> tuple[torch.Tens
     E, S = belief.shape[0], game.num_states
     theta_max = first_argmax(belief)
     # every state with the E final beliefs as one group: [state, batch, ...]
-    plan = robot.plan_grouped(torch.arange(S), belief.unsqueeze(0).expand(S, E, -1))
+    states = torch.arange(S, device=belief.device)
+    plan = robot.plan_grouped(states, belief.unsqueeze(0).expand(S, E, -1))
     w = plan.w.gather(-1, theta_max[None, :, None, None].expand(S, E, game.num_actions_r, 1))
     return theta_max, first_argmax(w.squeeze(-1)).T
 
@@ -164,17 +172,19 @@ def interaction_step(
     a_r = first_argmax(plan_r.util)  # 1. Eq. 4
     if human_knows_belief:
         b_h = belief_r
-        ess = torch.full(state.shape, float("nan"), dtype=game.dtype)
+        ess = torch.full(state.shape, float("nan"), dtype=game.dtype, device=game.device)
     else:
         b_h = tracker.observe(state, a_r)  # 2. Eqs. 10–15
         ess = tracker.ess
     log_pi_h = human.log_policy(state, b_h, a_r, theta)  # 3. Eq. 1
-    a_h = sample_categorical(log_pi_h, episode_uniforms(generators, log_pi_h.dtype))
+    u_h = episode_uniforms(generators, log_pi_h.dtype, device=game.device)
+    a_h = sample_categorical(log_pi_h, u_h)
     r = game.reward[state, a_h, a_r, theta]  # 4. (zero at terminal states)
     if robot.planner.has_terminal:
         r = r.masked_fill(game.terminal[state], 0.0)
     # a deterministic game needs no draw for its transition
-    u = None if game.is_deterministic else episode_uniforms(generators, game.dtype)
+    u = (None if game.is_deterministic
+         else episode_uniforms(generators, game.dtype, device=game.device))
     nxt = game.step(state, a_h, a_r, u)
     b_next = robot.update(belief_r, state, a_r, a_h, plan=plan_r)  # 5. Eq. 6
     if tracker is not None and not human_knows_belief:
@@ -234,16 +244,17 @@ def run_interaction(
         raise ValueError("tracker=None is only allowed with human_knows_belief=True")
     game = robot.game
     gens, seeds = make_generators(seeds)
-    E, TH, dtype = len(gens), game.num_thetas, game.dtype
-    if theta is None:
-        theta = torch.stack([torch.multinomial(game.prior, 1, generator=g)[0] for g in gens])
-    theta = torch.as_tensor(theta, dtype=torch.long).reshape(-1).expand(E).clone()
+    E, TH, dtype, dev = len(gens), game.num_thetas, game.dtype, game.device
+    if theta is None:  # drawn on the generators' device (the CPU), as every draw
+        theta = _first_draws(game.prior, gens)
+    theta = torch.as_tensor(theta, dtype=torch.long, device=dev).reshape(-1).expand(E).clone()
     if ((theta < 0) | (theta >= TH)).any():
         raise ValueError(f"theta must lie in [0, {TH}), got {theta.tolist()}")
-    state = torch.stack([torch.multinomial(game.initial, 1, generator=g)[0] for g in gens])
+    state = _first_draws(game.initial, gens).to(dev)
     if initial_belief is None and getattr(tracker, "human_guess", None) == "random":
-        initial_belief = torch.full((TH,), 1.0 / TH, dtype=dtype)  # Fig. 4: R uniform
-    b_r = game.prior if initial_belief is None else torch.as_tensor(initial_belief, dtype=dtype)
+        initial_belief = torch.full((TH,), 1.0 / TH, dtype=dtype, device=dev)  # Fig. 4
+    b_r = (game.prior if initial_belief is None
+           else torch.as_tensor(initial_belief, dtype=dtype, device=dev))
     if b_r.shape[-1] != TH:
         raise ValueError(
             f"initial_belief must have {TH} entries over theta, got shape {tuple(b_r.shape)}"
@@ -266,11 +277,12 @@ def run_interaction(
     if tracker is not None:
         tracker.reset(gens, initial_guess=human_initial_guess)
 
-    rec = {k: torch.zeros(E, steps, dtype=torch.long) for k in ("state", "action_r", "action_h")}
-    rewards = torch.zeros(E, steps, dtype=dtype)
-    beliefs_r = torch.zeros(E, steps + 1, TH, dtype=dtype)
-    beliefs_h = torch.zeros(E, steps, TH, dtype=dtype)
-    ess = torch.zeros(E, steps, dtype=dtype)
+    rec = {k: torch.zeros(E, steps, dtype=torch.long, device=dev)
+           for k in ("state", "action_r", "action_h")}
+    rewards = torch.zeros(E, steps, dtype=dtype, device=dev)
+    beliefs_r = torch.zeros(E, steps + 1, TH, dtype=dtype, device=dev)
+    beliefs_h = torch.zeros(E, steps, TH, dtype=dtype, device=dev)
+    ess = torch.zeros(E, steps, dtype=dtype, device=dev)
     for t in range(steps):
         beliefs_r[:, t] = b_r
         rec["state"][:, t] = state

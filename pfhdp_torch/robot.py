@@ -67,7 +67,8 @@ class BayesianRobot(nn.Module):
         self.planner = planner
         self.human_model = human_model
         self.soft_rationality = float(soft_rationality)
-        log_beta = torch.tensor(math.log(beta_r), dtype=planner.game.dtype)
+        log_beta = torch.tensor(math.log(beta_r), dtype=planner.game.dtype,
+                                device=planner.game.device)
         if learn_beta:
             self.log_beta_r = nn.Parameter(log_beta)
         else:

@@ -90,7 +90,7 @@ def systematic_resample(probs: torch.Tensor, uniform: torch.Tensor) -> torch.Ten
     n = probs.shape[-1]
     cdf = probs.cumsum(-1)
     cdf = cdf / cdf[..., -1:]  # exact 1 at the end, up to round-off
-    pos = (uniform.unsqueeze(-1) + torch.arange(n, dtype=probs.dtype)) / n
+    pos = (uniform.unsqueeze(-1) + torch.arange(n, dtype=probs.dtype, device=probs.device)) / n
     # keep every position below 1: (u + N − 1)/N can round up to 1.0, which would select
     # a trailing particle of weight zero (its cumulative sum is exactly 1)
     pos = pos.clamp_(max=_BELOW_ONE[probs.dtype])
@@ -115,11 +115,13 @@ class _SeededDirichlet(dist.Dirichlet):
 
     def rsample(self, sample_shape=torch.Size()):
         conc = self.concentration.expand(self._extended_shape(sample_shape))
+        # drawn where the generators are (the CPU) and moved: the same draws on any device
         cols = [
-            torch._sample_dirichlet(conc[..., e, :].contiguous(), generator=g)
+            torch._sample_dirichlet(conc[..., e, :].to(g.device).contiguous(), generator=g)
             for e, g in enumerate(self._generators)
         ]
         x = cols[0].unsqueeze(-2) if len(cols) == 1 else torch.stack(cols, dim=-2)
+        x = x.to(conc.device)
         # components that underflow to 0 are lifted to the smallest normal float, so every
         # particle keeps full support (this moves the sum by < Θ · tiny)
         return x.clamp_min_(torch.finfo(x.dtype).tiny)
@@ -152,10 +154,10 @@ class _SeededAtoms(dist.TorchDistribution):
         shape = self._extended_shape(sample_shape)[:-1]  # [..., batch]
         n = int(math.prod(shape[:-1]))
         cols = [
-            torch.multinomial(self.probs, n, replacement=True, generator=g)
+            torch.multinomial(self.probs.to(g.device), n, replacement=True, generator=g)
             for g in self._generators
         ]
-        idx = torch.stack(cols, -1).reshape(shape)
+        idx = torch.stack(cols, -1).reshape(shape).to(self.atoms.device)
         return self.atoms[idx]
 
     def log_prob(self, value):
@@ -192,7 +194,7 @@ def weighted_gaussian(y: torch.Tensor, log_w: torch.Tensor, floor: float
     mean = (w * y).sum(0)
     dev = y - mean
     cov = torch.einsum("nei,nej->eij", w * dev, dev)
-    cov = cov + floor * torch.eye(y.shape[-1], dtype=y.dtype)
+    cov = cov + floor * torch.eye(y.shape[-1], dtype=y.dtype, device=y.device)
     return mean, torch.linalg.cholesky(cov)
 
 
@@ -214,12 +216,15 @@ def dirichlet_alr_log_density(b: torch.Tensor, concentration: torch.Tensor) -> t
 
 
 def _normals(generators, n: int, d: int, dtype) -> torch.Tensor:
-    """``[particle, batch, d]`` standard normal draws, one generator per episode."""
-    return torch.stack([torch.randn((n, d), generator=g, dtype=dtype) for g in generators], 1)
+    """``[particle, batch, d]`` standard normal draws, one generator per episode (on the
+    generators' device)."""
+    return torch.stack([torch.randn((n, d), generator=g, dtype=dtype, device=g.device)
+                        for g in generators], 1)
 
 
 def _log_uniforms(generators, n: int, dtype) -> torch.Tensor:
-    """``[particle, batch]`` log U(0, 1] draws, one generator per episode."""
+    """``[particle, batch]`` log U(0, 1] draws, one generator per episode (on the
+    generators' device)."""
     u = episode_uniforms(generators, dtype, (n,)).T
     return torch.log1p(-u)  # U[0, 1) → log of a U(0, 1] draw: finite
 
@@ -415,7 +420,7 @@ class TrackerModel:
             ``(b⁽ᵗ⁾ [particle, batch, theta], log π(a_H | s⁽ᵗ⁾, b⁽ᵗ⁾, a_R⁽ᵗ⁾, θ)
             [particle, batch, AH, theta], log L [particle, batch])``.
         """
-        b, log_lik = b0, torch.zeros(b0.shape[:-1], dtype=b0.dtype)
+        b, log_lik = b0, torch.zeros(b0.shape[:-1], dtype=b0.dtype, device=b0.device)
         steps = states.shape[1]
         for tau in range(steps):
             obs, ll = self.observation(states[:, tau], b, actions_r[:, tau])
@@ -493,7 +498,8 @@ class BatchedSMCFilter(SMCFilter):
 
     def __init__(self, model, guide, num_particles: int, batch_size: int, *,
                  generators: Sequence[torch.Generator], ess_threshold: float = 1.0,
-                 dtype: torch.dtype = torch.float32, move: ResampleMove | None = None):
+                 dtype: torch.dtype = torch.float32, move: ResampleMove | None = None,
+                 device: torch.device | str | None = None):
         if not (isinstance(num_particles, int) and num_particles >= 1):
             raise ValueError(f"num_particles must be an integer ≥ 1, got {num_particles!r}")
         if not (0 < ess_threshold <= 1):
@@ -513,12 +519,16 @@ class BatchedSMCFilter(SMCFilter):
         self.move = move
         self.state = SMCState(num_particles)
         # normalised log-weights: logsumexp over particles is 0 (uniform to start)
+        if device is None:  # the device of the model's game (the CPU without one)
+            robot = getattr(model, "robot", None)
+            device = robot.game.device if robot is not None else "cpu"
+        self.device = dev = torch.device(device)
         self.state._log_weights = torch.full((num_particles, batch_size),
-                                             -math.log(num_particles), dtype=dtype)
-        self.log_evidence = torch.zeros(batch_size, dtype=dtype)
-        self.last_ess = torch.full((batch_size,), float(num_particles), dtype=dtype)
+                                             -math.log(num_particles), dtype=dtype, device=dev)
+        self.log_evidence = torch.zeros(batch_size, dtype=dtype, device=dev)
+        self.last_ess = torch.full((batch_size,), float(num_particles), dtype=dtype, device=dev)
         #: acceptance rate of the last move per episode (NaN before the first move)
-        self.last_accept = torch.full((batch_size,), float("nan"), dtype=dtype)
+        self.last_accept = torch.full((batch_size,), float("nan"), dtype=dtype, device=dev)
         #: number of weighed observations so far (the next step's index t)
         self.num_steps = 0
         self._initialised = False
@@ -664,11 +674,11 @@ class BatchedSMCFilter(SMCFilter):
         need = ess < self.ess_threshold * self.num_particles * (1 - 1e-6)
         # draw for every episode, resampled or not, so an episode's random stream does not
         # depend on the other episodes of the batch
-        u = episode_uniforms(self.generators, probs.dtype)
+        u = episode_uniforms(self.generators, probs.dtype, device=probs.device)
         if not bool(need.any()):
             return
         idx = self._ancestors(lw, probs, u)  # [particle, batch]
-        ident = torch.arange(self.num_particles).unsqueeze(-1).expand_as(idx)
+        ident = torch.arange(self.num_particles, device=idx.device).unsqueeze(-1).expand_as(idx)
         idx = torch.where(need, idx, ident)
         for key, value in list(self.state.items()):
             index = idx.view(idx.shape + (1,) * (value.dim() - 2)).expand_as(value)
@@ -701,13 +711,13 @@ class BatchedSMCFilter(SMCFilter):
         states = torch.stack(self._hist_s[a:t + 1], 1)  # [batch, time]
         actions_r = torch.stack(self._hist_ar[a:t + 1], 1)
         actions_h = (torch.stack(self._hist_ah[a:t], 1) if t > a
-                     else torch.zeros(self.batch_size, 0, dtype=torch.long))
+                     else torch.zeros(self.batch_size, 0, dtype=torch.long, device=z.device))
         prior = self._ctx["prior"]
         atoms = self._anchor is None and isinstance(prior, _SeededAtoms)
 
         def anchor_log_density(b):
             if atoms:
-                return torch.zeros(b.shape[:-1], dtype=dtype)
+                return torch.zeros(b.shape[:-1], dtype=dtype, device=b.device)
             if self._anchor is None:  # Dirichlet prior at step 0
                 return dirichlet_alr_log_density(b, prior.concentration)
             return gaussian_log_density(alr(b), *self._anchor)
@@ -721,12 +731,13 @@ class BatchedSMCFilter(SMCFilter):
             else:  # random walk in alr coordinates, scaled by the cloud's covariance
                 y = alr(z)
                 _, chol = weighted_gaussian(y, st._log_weights, mv.floor)
-                eps = _normals(gens, n, d, dtype).unsqueeze(-1)  # [N, E, d, 1]
+                # drawn on the generators' device and moved: the same draws on any device
+                eps = _normals(gens, n, d, dtype).to(z.device).unsqueeze(-1)  # [N, E, d, 1]
                 z_new = alr_inv(y + step * (chol @ eps).squeeze(-1))
             log_p_new = anchor_log_density(z_new)
             b_new, hl_new, ll_new = self.model.replay(z_new, states, actions_r, actions_h)
             log_ratio = log_p_new + ll_new - log_p - log_lik
-            acc = _log_uniforms(gens, n, dtype) < log_ratio  # [N, E]
+            acc = _log_uniforms(gens, n, dtype).to(z.device) < log_ratio  # [N, E]
             z = torch.where(acc[..., None], z_new, z)
             log_p = torch.where(acc, log_p_new, log_p)
             log_lik = torch.where(acc, ll_new, log_lik)
@@ -843,7 +854,7 @@ class BeliefTracker:
         E, TH, dtype = len(generators), game.num_thetas, game.dtype
         self.initial_guess = None
         if atoms is not None:
-            a, p = (torch.as_tensor(x) for x in atoms)
+            a, p = (torch.as_tensor(x, device=game.device) for x in atoms)
             if a.dim() != 2 or a.shape[-1] != TH or p.shape != a.shape[:1]:
                 raise ValueError(
                     f"atoms must be (atoms [atom, theta={TH}], probs [atom]), got shapes "
@@ -851,15 +862,16 @@ class BeliefTracker:
                 )
             prior = _SeededAtoms(a.to(dtype), p.to(dtype), (E,), generators)
         elif self.prior_concentration is None:
-            prior = _SeededDirichlet(torch.ones(E, TH, dtype=dtype), generators)
+            prior = _SeededDirichlet(torch.ones(E, TH, dtype=dtype, device=game.device),
+                                     generators)
         else:
             if self.human_guess == "random" and initial_guess is None:
-                ones = torch.ones(TH, dtype=dtype)
                 initial_guess = torch.stack(
-                    [torch._sample_dirichlet(ones, generator=g) for g in generators])
+                    [torch._sample_dirichlet(torch.ones(TH, dtype=dtype, device=g.device),
+                                             generator=g) for g in generators])
             if initial_guess is None:
                 raise ValueError("prior_concentration needs initial_guess [batch, theta]")
-            guess = torch.as_tensor(initial_guess, dtype=dtype)
+            guess = torch.as_tensor(initial_guess, dtype=dtype, device=game.device)
             if guess.shape[-1] != TH or guess.dim() > 2 or (guess.dim() == 2
                                                              and guess.shape[0] not in (1, E)):
                 raise ValueError(
@@ -884,6 +896,7 @@ class BeliefTracker:
         return BatchedSMCFilter(
             self.model, self.guide, self.num_particles, batch_size, generators=generators,
             ess_threshold=self.ess_threshold, dtype=self.robot.game.dtype, move=self.move,
+            device=self.robot.game.device,
         )
 
     def _require(self):
@@ -942,7 +955,8 @@ class BeliefTracker:
 
     def record_human_action(self, action_h: torch.Tensor) -> None:
         """Remember a_H⁽ᵗ⁾ ``[batch]``: the next :meth:`observe` predicts with it (Eq. 10)."""
-        self._prev_a_h = torch.as_tensor(action_h, dtype=torch.long)
+        self._prev_a_h = torch.as_tensor(action_h, dtype=torch.long,
+                                         device=self.robot.game.device)
         self._require().record_human_action(self._prev_a_h)
 
     # ----------------------------------------------------------------- views

@@ -56,7 +56,7 @@ class FixedEstimate:
         """
         E, TH, dtype = len(generators), self.game.num_thetas, self.game.dtype
         guess = self.game.prior if initial_guess is None else torch.as_tensor(
-            initial_guess, dtype=dtype)
+            initial_guess, dtype=dtype, device=self.game.device)
         if guess.shape[-1] != TH:
             raise ValueError(
                 f"initial_guess must have {TH} entries over theta, got shape {tuple(guess.shape)}"
@@ -82,7 +82,7 @@ class FixedEstimate:
     def ess(self) -> torch.Tensor:
         """No particles: NaN, ``[batch]``."""
         est = self._require()
-        return torch.full(est.shape[:1], float("nan"), dtype=est.dtype)
+        return torch.full(est.shape[:1], float("nan"), dtype=est.dtype, device=est.device)
 
     def estimate(self) -> torch.Tensor:
         return self._require().clone()

@@ -73,13 +73,15 @@ class POMCPRobot(BayesianRobot):
         game = planner.game
         S = game.num_states
         # the tree's human model = the update's model: log π(a_H | s, a_R, θ) [S, AH, AR, Θ]
-        plan_all = BayesianRobot.plan(self, torch.arange(S), game.prior.expand(S, -1))
+        states = torch.arange(S, device=game.device)
+        plan_all = BayesianRobot.plan(self, states, game.prior.expand(S, -1))
         self.log_pi_model = torch.stack(
-            [self.human_log_lik(plan_all, torch.full((S,), a, dtype=torch.long))
+            [self.human_log_lik(plan_all, torch.full((S,), a, dtype=torch.long,
+                                                     device=game.device))
              for a in range(game.num_actions_r)], dim=2)
         self.leaf_value = planner.qstar.flatten(1, 2).amax(1)  # V*(s, θ) [S, Θ]
         # W(s, a_R, θ) of the model, the initial action values of new histories [S, AR, Θ]
-        self.action_value = self.model_plan(torch.arange(S), game.prior.expand(S, -1)).w
+        self.action_value = self.model_plan(states, game.prior.expand(S, -1)).w
         self.exploration_scale = float(planner.qstar.max() - planner.qstar.min()) or 1.0
 
     def _with_model_w(self, plan: BeliefQ, belief: torch.Tensor) -> BeliefQ:
@@ -121,7 +123,7 @@ class POMCPRobot(BayesianRobot):
         entry per episode of the running batch) ``util`` is replaced by the POMCP root
         values Q(root, a_R), ``[batch, action_r]``."""
         plan = self.model_plan(state, belief, beta_r=beta_r)
-        state = torch.as_tensor(state, dtype=torch.long)
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
         if state.dim() == 1 and self.context.generators and \
                 state.shape[0] == len(self.context.generators):
             plan = plan._replace(util=self.search(state, belief).q)

@@ -139,11 +139,13 @@ class AIRLRobot(BayesianRobot):
         game = self.game
         E, S, AH = len(generators), game.num_states, game.num_actions_h
         self._e = E
-        self.g = torch.zeros(E, S, AH, dtype=game.dtype, requires_grad=True)
-        self.h = torch.zeros(E, S, dtype=game.dtype, requires_grad=True)
+        dev = game.device
+        self.g = torch.zeros(E, S, AH, dtype=game.dtype, device=dev, requires_grad=True)
+        self.h = torch.zeros(E, S, dtype=game.dtype, device=dev, requires_grad=True)
         self._opt = torch.optim.Adam([self.g, self.h], lr=self.config.learning_rate)
-        self.log_pi_g = torch.full((E, S, AH), -torch.log(torch.tensor(float(AH))).item(),
-                                   dtype=game.dtype)
+        # log(1/A_H) rounded as before: the log of a float32 0-d tensor
+        log_uniform = -torch.log(torch.tensor(float(AH), device="cpu")).item()
+        self.log_pi_g = torch.full((E, S, AH), log_uniform, dtype=game.dtype, device=dev)
         self._buf: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         self._b0: torch.Tensor | None = None
 
@@ -163,8 +165,9 @@ class AIRLRobot(BayesianRobot):
             :class:`BeliefQ` with ``log_pi_h`` = log π_g broadcast over (a_R, θ).
         """
         self._require()
-        state = torch.as_tensor(state, dtype=torch.long)
-        e_idx = torch.arange(state.shape[0]).reshape(-1, *([1] * (state.dim() - 1)))
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
+        e_idx = torch.arange(state.shape[0], device=state.device).reshape(
+            -1, *([1] * (state.dim() - 1)))
         log_pi = self.log_pi_g[e_idx.expand_as(state), state]  # [*batch, AH]
         q = self.planner.qstar[state]  # [*batch, AH, AR, Θ]
         w = (log_pi.exp()[..., None, None] * q).sum(-3)  # [*batch, AR, Θ]
@@ -175,7 +178,7 @@ class AIRLRobot(BayesianRobot):
         """:meth:`plan` for N beliefs per state where the N dimension is the episode (as in
         the final policy, Eq. 18): ``state [*group]``, ``belief [*group, batch, theta]``."""
         self._require()
-        state = torch.as_tensor(state, dtype=torch.long)
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
         if belief.shape[-2] != self._e:
             raise ValueError(
                 f"plan_grouped needs one belief per episode ({self._e}) along dim -2, got "
@@ -193,7 +196,7 @@ class AIRLRobot(BayesianRobot):
         """−Σ log D on the expert transitions − Σ_a π_g log(1 − D) at the same states."""
         game = self.game
         E = s.shape[0]
-        e_idx = torch.arange(E)[:, None].expand_as(s)  # [E, t]
+        e_idx = torch.arange(E, device=s.device)[:, None].expand_as(s)  # [E, t]
         g_all = self.g[e_idx, s]  # [E, t, AH]
         h_s = self.h[e_idx, s]  # [E, t]
         ns = game.next_state[s, :, a_r]  # [E, t, AH, KS]
@@ -232,7 +235,7 @@ class AIRLRobot(BayesianRobot):
         if not self._buf:
             return self.prior.expand(self._e, -1).clone()
         s = torch.stack([x[0] for x in self._buf], dim=1)  # [E, t]
-        e_idx = torch.arange(s.shape[0])[:, None].expand_as(s)
+        e_idx = torch.arange(s.shape[0], device=s.device)[:, None].expand_as(s)
         pi_g = self.log_pi_g[e_idx, s].exp()  # [E, t, AH]
         cross = (pi_g.unsqueeze(-1) * self.log_pi_theta[s]).sum(-2)  # [E, t, Θ]
         return bayes_update(self._b0, cross.sum(1))

@@ -51,6 +51,7 @@ from typing import NamedTuple
 
 import torch
 
+from .._numerics import episode_uniforms
 from ..game import CIRLGame
 
 __all__ = ["POMCPConfig", "POMCPResult", "draw_search_uniforms", "pomcp_search"]
@@ -131,7 +132,8 @@ def draw_search_uniforms(generators: Sequence[torch.Generator], config: POMCPCon
         ``1 + 2H``.
     """
     shape = (config.num_trees, config.rounds, _uniform_width(config, game))
-    return torch.stack([torch.rand(shape, generator=g, dtype=game.dtype) for g in generators])
+    # drawn on the generators' device and moved: the same draws on every device
+    return episode_uniforms(generators, game.dtype, shape, device=game.device)
 
 
 def _inverse_cdf(cdf: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -213,13 +215,14 @@ class _Trees:
         self.root_state = state.repeat_interleave(K, 0)  # [B]
         self.belief_b = belief.repeat_interleave(K, 0)  # [B, theta]
         self.belief_cdf = self.belief_b.cumsum(-1)
-        self.child = torch.full((B, M, AR, AH, KS), -1, dtype=torch.long)
-        self.count = torch.ones(B, dtype=torch.long)
-        self.node_n = torch.zeros(B, M, dtype=dtype)
-        self.act_n = torch.zeros(B, M, AR, dtype=dtype)
-        self.act_q = torch.zeros(B, M, AR, dtype=dtype)
-        self.theta_n = torch.zeros(B, M, TH, dtype=dtype)
-        self.theta_v = torch.zeros(B, M, TH, dtype=dtype)
+        dev = game.device
+        self.child = torch.full((B, M, AR, AH, KS), -1, dtype=torch.long, device=dev)
+        self.count = torch.ones(B, dtype=torch.long, device=dev)
+        self.node_n = torch.zeros(B, M, dtype=dtype, device=dev)
+        self.act_n = torch.zeros(B, M, AR, dtype=dtype, device=dev)
+        self.act_q = torch.zeros(B, M, AR, dtype=dtype, device=dev)
+        self.theta_n = torch.zeros(B, M, TH, dtype=dtype, device=dev)
+        self.theta_v = torch.zeros(B, M, TH, dtype=dtype, device=dev)
         if self.n0 > 0:
             self.act_n[:, 0] = self.n0
             self.act_q[:, 0] = self._initial_q(self.root_state, self.belief_b)
@@ -234,8 +237,8 @@ class _Trees:
         self.succ_rows = game.next_prob.cumsum(-1).reshape(S * AH * AR, KS)
         self.next_f, self.reward_f = game.next_state.reshape(-1), game.reward.reshape(-1)
         self.leaf_f = leaf_value.reshape(-1)
-        self.base = torch.arange(B) * M  # flat index of each tree's root history
-        self.zeros = torch.zeros(B, dtype=torch.long)
+        self.base = torch.arange(B, device=dev) * M  # flat index of each tree's root history
+        self.zeros = torch.zeros(B, dtype=torch.long, device=dev)
 
     def _initial_q(self, s_: torch.Tensor, b_: torch.Tensor) -> torch.Tensor:
         """Σ_θ b(θ) W(s, a_R, θ), ``[n, action_r]``."""
@@ -253,7 +256,7 @@ class _Trees:
         B, M, AH, AR, KS, TH, H = self.dims
         game = self.game
         hist, s = self.base, self.root_state
-        active = torch.ones(B, dtype=torch.bool)
+        active = torch.ones(B, dtype=torch.bool, device=game.device)
         path = []
         for d in range(H):
             # robot node: UCB1 over a_R (ties to the lowest index)
@@ -337,7 +340,7 @@ class _Trees:
         theta_value = (tn_root * self.theta_v[:, 0].reshape(E, K, TH)).sum(1) / theta_visits
         # posterior over θ at each root child, from the per-θ visit counts of its history
         kids = self.child[:, 0]  # [B, AR, AH, KS]
-        rows = torch.arange(B)
+        rows = torch.arange(B, device=kids.device)
         kid_n = self.theta_n[rows[:, None, None, None], kids.clamp_min(0)]  # [B,AR,AH,KS,Θ]
         kid_n = torch.where((kids >= 0).unsqueeze(-1), kid_n, torch.zeros_like(kid_n))
         kid_n = kid_n.reshape(E, K, AR, AH, KS, TH).sum(1)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .._argtypes import add_device_option
 from .._argtypes import positive_float as _positive_float
 from .._argtypes import positive_int as _positive_int
 
@@ -38,6 +39,7 @@ def _add_executor_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task-cpus", type=_positive_float, default=None,
                    help="with --executor ray: CPUs reserved per unit (default 1, or the "
                         "sweep spec's [resources] num_cpus)")
+    add_device_option(p)
 
 
 def _executor(args, resources: dict | None = None):
@@ -48,6 +50,13 @@ def _executor(args, resources: dict | None = None):
         if args.executor != "ray":
             raise ValueError("--task-cpus needs --executor ray")
         resources["num_cpus"] = args.task_cpus
+    if args.device is not None and args.device.type != "cpu":
+        if args.executor != "local":
+            raise ValueError(f"--device {args.device} needs --executor local (Ray tasks "
+                             "compute on their workers' CPUs)")
+        from .runner import LocalExecutor
+
+        return LocalExecutor(device=args.device)
     return make_executor(args.executor, address=args.address, workers=args.workers,
                          resources=resources)
 

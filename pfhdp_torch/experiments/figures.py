@@ -145,7 +145,7 @@ def random_initial_guess(seed: int, num_thetas: int, dtype=torch.float32) -> tor
     """
     digest = hashlib.sha256(f"pfhdp-initial-guess:{int(seed)}".encode()).digest()
     g = torch.Generator().manual_seed(int.from_bytes(digest[:8], "little"))
-    alpha = torch.ones(num_thetas, dtype=torch.float64)
+    alpha = torch.ones(num_thetas, dtype=torch.float64, device=g.device)  # a CPU draw
     return torch._sample_dirichlet(alpha, generator=g).to(dtype)
 
 

@@ -143,15 +143,19 @@ def unit_config(unit: Unit) -> ModelConfig:
     return cfg
 
 
-def unit_spec(unit: Unit, seeds: Sequence[int]) -> dict:
-    """Everything the numbers of ``unit`` depend on (hashed into its file name)."""
+def unit_spec(unit: Unit, seeds: Sequence[int], device: torch.device | None = None) -> dict:
+    """Everything the numbers of ``unit`` depend on (hashed into its file name); a device
+    other than the CPU is part of it (floating-point results differ across devices)."""
     from .. import __version__
 
     cfg = unit_config(unit)
     fields = asdict(unit)
     if not unit.overrides:  # units without overrides keep the hashes they always had
         del fields["overrides"]
+    on_device = {} if device is None or torch.device(device).type == "cpu" else {
+        "device": torch.device(device).type}
     return {
+        **on_device,
         "unit": fields,
         "seeds": [int(s) for s in seeds],
         "model_file": cfg.to_toml(),
@@ -162,26 +166,28 @@ def unit_spec(unit: Unit, seeds: Sequence[int]) -> dict:
     }
 
 
-def unit_path(out: str | Path, unit: Unit, seeds: Sequence[int]) -> Path:
-    """``DIR/units/<unit>-<hash>.csv``."""
-    blob = json.dumps(unit_spec(unit, seeds), sort_keys=True).encode()
+def unit_path(out: str | Path, unit: Unit, seeds: Sequence[int],
+              device: torch.device | None = None) -> Path:
+    """``DIR/units/<unit>-<hash>.csv`` (``device``: where the unit computes)."""
+    blob = json.dumps(unit_spec(unit, seeds, device), sort_keys=True).encode()
     return Path(out) / "units" / f"{unit.key}-{hashlib.sha256(blob).hexdigest()[:12]}.csv"
 
 
 class GameCache:
     """Games and Q* shared by the units of one run (or of one worker process), keyed by
     the model file's ``[game]`` section; at most ``max_games`` are kept (least recently
-    used go first; ``None``: all)."""
+    used go first; ``None``: all); games are built on ``device`` (default: the CPU)."""
 
-    def __init__(self, max_games: int | None = None):
+    def __init__(self, max_games: int | None = None, device: torch.device | None = None):
         self.max_games = max_games
+        self.device = device
         self._games: OrderedDict[str, tuple[CIRLGame, torch.Tensor]] = OrderedDict()
 
     def get(self, cfg: ModelConfig) -> tuple[CIRLGame, torch.Tensor]:
         key = json.dumps([cfg.name, cfg.game], sort_keys=True)
         hit = self._games.get(key)
         if hit is None:
-            game = cfg.build_game()
+            game = cfg.build_game(device=self.device)
             hit = self._games[key] = (game, value_iteration(game))
             if self.max_games is not None and len(self._games) > self.max_games:
                 self._games.popitem(last=False)
@@ -329,12 +335,14 @@ def compute_unit(unit: Unit, cfg: ModelConfig, seeds: Sequence[int], *, cache=No
 
 
 class LocalExecutor:
-    """Run the units here, one after another, sharing games and Q* between them."""
+    """Run the units here, one after another, sharing games and Q* between them
+    (``device``: where they compute, default the CPU)."""
 
     name = "local"
 
-    def __init__(self):
-        self.cache = GameCache()
+    def __init__(self, device: torch.device | None = None):
+        self.device = device
+        self.cache = GameCache(device=device)
         self.workers = 1
 
     def __enter__(self) -> LocalExecutor:
@@ -344,7 +352,8 @@ class LocalExecutor:
         self.cache = None
 
     def describe(self) -> dict:
-        return {"executor": "local", "workers": 1}
+        on = {} if self.device is None else {"device": str(self.device)}
+        return {"executor": "local", "workers": 1, **on}
 
     def map_units(self, jobs: Sequence[UnitJob], seeds: Sequence[int], *,
                   progress: Callable[[int], None] | None = None
@@ -629,7 +638,8 @@ def reproduce(
                                                executor, progress, on_unit_done)
         available = {}
         for n in FIGURE_NAMES:
-            paths = [unit_path(out, u, seed_list) for u in specs[n].units]
+            paths = [unit_path(out, u, seed_list, getattr(executor, "device", None))
+                     for u in specs[n].units]
             if all(check.intact(u, p, note=False) for u, p in zip(specs[n].units, paths)):
                 available[n] = [load_unit(p, u) for u, p in zip(specs[n].units, paths)]
         write_claims(out, evaluate_claims(available, specs))
@@ -653,7 +663,7 @@ def _reproduce_figure(fig: Figure, out: Path, seeds: list[int], smoke: bool,
     from .plots import draw_figure
 
     t0 = time.perf_counter()
-    paths = [unit_path(out, u, seeds) for u in fig.units]
+    paths = [unit_path(out, u, seeds, getattr(executor, "device", None)) for u in fig.units]
     todo = [UnitJob(u, unit_config(u), p) for u, p in zip(fig.units, paths)
             if not check.intact(u, p)]
     reused = [u for u, p in zip(fig.units, paths) if check.known[p] is None]

@@ -410,7 +410,8 @@ def sweep(spec: SweepSpec | str | Path, *, out: str | Path, executor=None,
     remove_stale_temporaries(out)
     seeds = list(spec.seeds)
     check = UnitVerifier(seeds)
-    paths = [unit_path(out, c.unit, seeds) for c in spec.cells]
+    device = getattr(executor, "device", None)
+    paths = [unit_path(out, c.unit, seeds, device) for c in spec.cells]
     todo = [UnitJob(c.unit, c.cfg, p) for c, p in zip(spec.cells, paths)
             if not check.intact(c.unit, p)]
     reused = [c.unit for c, p in zip(spec.cells, paths) if check.known[p] is None]

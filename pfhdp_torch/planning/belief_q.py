@@ -147,7 +147,7 @@ def _first_argmax_outer(x: torch.Tensor) -> torch.Tensor:
     if n > 255:
         return first_argmax(x.transpose(-1, -2))
     # the lowest index among the (near-)maxima wins: score n − a for index a, take the max
-    score = torch.arange(n, 0, -1, dtype=torch.uint8).unsqueeze(-1)  # [n, 1]
+    score = torch.arange(n, 0, -1, dtype=torch.uint8, device=x.device).unsqueeze(-1)  # [n, 1]
     return n - (ok.view(torch.uint8) * score).amax(-2).long()
 
 
@@ -196,7 +196,8 @@ class BeliefSpacePlanner:
         self.depth = depth
         self.robot_model = robot_model
         self.soft_rationality = float(soft_rationality)
-        self.qstar = value_iteration(game) if qstar is None else qstar.to(game.dtype)
+        self.qstar = (value_iteration(game) if qstar is None
+                      else qstar.to(device=game.device, dtype=game.dtype))
         if self.qstar.shape != game.reward.shape:
             raise PlanningError(
                 f"qstar must have shape {tuple(game.reward.shape)} "
@@ -536,8 +537,9 @@ class BeliefSpacePlanner:
             evaluates every a_R and gathers.
         """
         d = self.depth if depth is None else depth
-        state = torch.as_tensor(state, dtype=torch.long)
-        action_r = torch.as_tensor(action_r, dtype=torch.long)
+        dev = self.game.device
+        state = torch.as_tensor(state, dtype=torch.long, device=dev)
+        action_r = torch.as_tensor(action_r, dtype=torch.long, device=dev)
         if d == 1 and self.robot_model == "soft" and _is_scalar(beta):
             if isinstance(beta, torch.Tensor):
                 beta = beta.to(belief.dtype)
@@ -598,7 +600,7 @@ class BeliefSpacePlanner:
             :class:`BeliefQ` with ``q``/``log_pi_h`` ``[*batch, action_h, action_r, theta]``,
             ``w`` ``[*batch, action_r, theta]`` and ``util`` ``[*batch, action_r]``.
         """
-        state = torch.as_tensor(state, dtype=torch.long)
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
         if belief.shape[:-1] != state.shape or belief.shape[-1] != self.game.num_thetas:
             raise PlanningError(
                 f"belief must have shape [*batch, theta] = {tuple(state.shape)} + "
@@ -627,7 +629,7 @@ class BeliefSpacePlanner:
             ``w`` ``[*group, N, action_r, theta]``, ``util`` ``[*group, N, action_r]``.
         """
         d = self.depth if depth is None else depth
-        state = torch.as_tensor(state, dtype=torch.long)
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
         if (belief.dim() != state.dim() + 2 or belief.shape[:-2] != state.shape
                 or belief.shape[-1] != self.game.num_thetas):
             raise PlanningError(

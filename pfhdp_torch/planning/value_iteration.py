@@ -68,7 +68,7 @@ def _solve(game: CIRLGame, *, tol: float | None, max_iter: int) -> torch.Tensor:
     scale = max(float(game.reward.abs().max()), 1.0)
     if tol is None:
         tol = 1e3 * torch.finfo(game.dtype).eps * scale
-    value = torch.zeros(game.num_states, game.num_thetas, dtype=game.dtype)
+    value = torch.zeros(game.num_states, game.num_thetas, dtype=game.dtype, device=game.device)
     for _ in range(max_iter):
         q = bellman_backup(game, value)
         new = q.flatten(1, 2).amax(1)  # V*(s; θ) = max over joint actions
