@@ -101,3 +101,141 @@ def tensors_of(obj, path: str = "", seen: set | None = None, depth: int = 8):
         items += [(f"{path}.{k}", v) for k, v in vars(obj).items()]
     for p, v in items:
         yield from tensors_of(v, p, seen, depth - 1)
+
+
+# ---------------------------------------------------------------- fake device
+#: the device a :class:`FakeDevice` run claims (no real meta tensor is ever made in one)
+FAKE = torch.device("meta")
+
+
+class DeviceMixError(RuntimeError):
+    """A CPU tensor met tensors of the fake device in one operation (a GPU would refuse)."""
+
+
+class OnFakeDevice(torch.Tensor):
+    """A CPU tensor that reports ``device == FAKE``: its values live in ``elem`` and every
+    operation on it runs on the CPU, after a check that its tensor arguments are all on
+    the fake device, with CUDA's exceptions (0-d CPU tensors, CPU index tensors of
+    advanced indexing, the source of a copy)."""
+
+    @staticmethod
+    def __new__(cls, elem: torch.Tensor):
+        r = torch.Tensor._make_wrapper_subclass(
+            cls, elem.size(), strides=elem.stride(), storage_offset=elem.storage_offset(),
+            dtype=elem.dtype, layout=elem.layout, device=FAKE,
+            requires_grad=elem.requires_grad)
+        if elem.device.type != "cpu":
+            raise DeviceMixError(f"a {elem.device} tensor cannot stand for the fake device")
+        r.elem = elem.detach()  # autograd runs on the wrapper
+        return r
+
+    def __repr__(self):
+        return f"OnFakeDevice({self.elem!r})"
+
+    @classmethod
+    def __torch_dispatch__(cls, func, types, args=(), kwargs=None):
+        from torch.utils._pytree import tree_flatten, tree_map
+
+        kwargs = kwargs or {}
+        aten = torch.ops.aten
+        name = func.overloadpacket.__name__
+        if func is aten._to_copy.default and kwargs.get("device") is not None \
+                and torch.device(kwargs["device"]).type == "cpu":
+            return func(args[0].elem, **kwargs)  # .cpu(), .to("cpu"): a plain CPU copy
+        if kwargs.get("device") is not None and torch.device(kwargs["device"]) == FAKE:
+            kwargs = {**kwargs, "device": torch.device("cpu")}  # new_zeros & co. of a wrapper
+        allowed: list = []
+        if name in ("index", "index_put", "index_put_"):
+            allowed = [t for t in tree_flatten(args[1])[0] if isinstance(t, torch.Tensor)]
+        if name in ("copy_", "copy"):  # a copy may cross devices (either way)
+            allowed = [args[0], args[1]]
+        for t in tree_flatten((args, kwargs))[0]:
+            if not isinstance(t, torch.Tensor) or isinstance(t, OnFakeDevice):
+                continue
+            if t.device.type == "meta":
+                raise DeviceMixError(f"{func}: a real meta tensor (a factory the fake device "
+                                     "does not intercept)")
+            if t.dim() == 0 or any(t is a for a in allowed):
+                continue
+            raise DeviceMixError(f"{func}: a {t.device} tensor of shape {tuple(t.shape)} "
+                                 f"mixed with tensors on the run's device\n{_library_stack()}")
+
+        def unwrap(x):
+            return x.elem if isinstance(x, OnFakeDevice) else x
+
+        out = func(*tree_map(unwrap, args), **tree_map(unwrap, kwargs))
+        if func._schema.is_mutable or name.endswith("_"):
+            return args[0] if "out" not in kwargs else kwargs["out"]
+        return tree_map(lambda x: OnFakeDevice(x) if isinstance(x, torch.Tensor) else x, out)
+
+
+def _library_stack() -> str:
+    frames = []
+    f = sys._getframe(1)
+    while f is not None:
+        if f.f_code.co_filename.startswith(PACKAGE_DIR):
+            rel = Path(f.f_code.co_filename).relative_to(Path(PACKAGE_DIR).parent)
+            frames.append(f"  {rel}:{f.f_lineno} in {f.f_code.co_name}")
+        f = f.f_back
+    return "\n".join(frames[:6])
+
+
+def _target(args, kwargs):
+    """(device, rest) of a ``Tensor.to`` call: the device asked for (or None)."""
+    device = kwargs.get("device")
+    for a in args:
+        if isinstance(a, (str, torch.device)):
+            device = a
+        elif isinstance(a, torch.Tensor):
+            device = a.device
+    return None if device is None else torch.device(device)
+
+
+class FakeDevice(TorchFunctionMode):
+    """Run the library on a fake device (``FAKE``) that computes on the CPU: tensors
+    made with ``device=FAKE`` or moved there with ``.to(FAKE)`` are
+    :class:`OnFakeDevice` tensors, and an operation that mixes one with a CPU tensor
+    (other than CUDA's exceptions) raises :class:`DeviceMixError` naming the library's
+    lines — what a GPU run would do, on a machine without one."""
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = dict(kwargs or {})
+        if func in FACTORIES or func in DATA_FACTORIES or func in _MORE_FACTORIES:
+            dev = kwargs.get("device")
+            if dev is not None and torch.device(dev) == FAKE:
+                kwargs["device"] = "cpu"
+                data = args[0] if args and func in DATA_FACTORIES else None
+                if isinstance(data, OnFakeDevice):
+                    args = (data.elem, *args[1:])
+                return OnFakeDevice(func(*args, **kwargs))
+        if func is torch.Tensor.to:
+            self_, rest = args[0], args[1:]
+            dev = _target(rest, kwargs)
+            if dev == FAKE:
+                kw = {k: v for k, v in kwargs.items() if k != "device"}
+                rest = tuple(a for a in rest if not isinstance(a, (str, torch.device)))
+                if isinstance(self_, OnFakeDevice):
+                    out = self_.elem.to(*rest, **kw)
+                    return self_ if out is self_.elem else OnFakeDevice(out)
+                return OnFakeDevice(self_.to(*rest, **kw, device="cpu").clone()
+                                    if self_.device.type == "cpu" else self_.to(*rest, **kw))
+        if func in (torch.Tensor.tolist, torch.Tensor.numpy) and isinstance(args[0],
+                                                                           OnFakeDevice):
+            return func(args[0].elem, *args[1:], **kwargs)
+        # Python numbers that torch turns into a tensor on the other argument's device
+        # before dispatch (whose value a meta tensor would lose): as 0-d CPU tensors,
+        # which a GPU accepts beside its own tensors
+        if func is torch.Tensor.__setitem__ and isinstance(args[0], OnFakeDevice) \
+                and isinstance(args[2], (int, float, bool)):
+            args = (*args[:2], torch.tensor(args[2], dtype=args[0].dtype))
+        if func is torch.where and len(args) == 3:
+            ref = next((a for a in args[1:] if isinstance(a, torch.Tensor)), None)
+            if ref is not None:
+                args = (args[0], *(torch.tensor(a, dtype=ref.dtype)
+                                   if isinstance(a, (int, float, bool)) else a
+                                   for a in args[1:]))
+        return func(*args, **kwargs)
+
+
+_MORE_FACTORIES = {torch.zeros_like, torch.ones_like, torch.full_like, torch.empty_like,
+                   torch.rand_like, torch.randn_like}

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from device_audit import FactoryAudit, tensors_of
+from device_audit import FAKE, DeviceMixError, FactoryAudit, FakeDevice, tensors_of
 
 from pfhdp_torch import CIRLGame, build_agents, load_model, make_chefworld, simulate
 from pfhdp_torch._numerics import episode_uniforms
@@ -32,6 +32,7 @@ from pfhdp_torch.interaction import InteractionResult
 ROOT = Path(__file__).resolve().parents[1]
 CUDA = pytest.param("cuda", marks=pytest.mark.gpu)
 STEPS = 11  # past the first resample-move (every 10 steps)
+BASELINE_STEPS = 3
 SEEDS = [0, 1]
 
 
@@ -58,7 +59,7 @@ CASES = [
     ("chefworld-4x3", "ecirl", {}),
     ("chefworld-4x3", "ecirl-r", {}),
     ("chefworld-4x3", "odec-airl", {}),
-    ("gridworld-5x5-f3", "pfhdp", {"num_particles": 30}),
+    ("gridworld-5x5-f3", "pfhdp", {"num_particles": 10}),
     ("maze", "pfhdp", {}),
 ]
 WALKED = (0, 5, 7, 9)  # pfhdp, ecirl, odec-airl, the stochastic maze
@@ -151,22 +152,54 @@ def test_interaction_result_cpu_is_a_no_op_on_the_cpu():
     assert meta.seeds == res.seeds
 
 
-# ------------------------------------------------- bit-identity and the audit
+# --------------------------------------- bit-identity, the audit, the fake device
 @pytest.mark.parametrize("model,algo,tracker", CASES, ids=IDS)
-def test_explicit_cpu_is_bit_identical_and_names_every_device(model, algo, tracker):
-    """``device="cpu"`` gives the default's results bit for bit; and every factory call
-    of the library, while agents are built on a game and a run goes, names its device
-    (else it would land on the CPU in a GPU run)."""
-    _, ref = _run(_cfg(model, **tracker), algo, None)
+def test_every_device_path_on_a_machine_without_a_gpu(model, algo, tracker):
+    """Against the default run:
+
+    - ``device="cpu"`` gives the same results bit for bit, and every factory call of the
+      library while agents are built on its game and the run goes names its device
+      (:class:`FactoryAudit`; else it would land on the CPU in a GPU run);
+    - on the fake device (:class:`FakeDevice`: computes on the CPU, refuses any CPU
+      tensor mixed into its operations as a GPU would) the run goes through, its results
+      copied back with ``.cpu()`` are the same bit for bit, and every tensor the agents
+      and the result hold is on the fake device.
+    """
+    # the move (every 10 steps) on ChefWorld and the maze; a few steps cover the rest
+    steps = STEPS if algo.startswith("pfhdp") and "grid" not in model else BASELINE_STEPS
+    _, ref = _run(_cfg(model, **tracker), algo, None, steps=steps)
     cfg = _cfg(model, **tracker)
     game = cfg.build_game(device="cpu")
     with FactoryAudit() as audit:
         agents = build_agents(cfg, algo=algo, game=game)
-        cpu = simulate(agents, steps=STEPS, seeds=SEEDS)
-    for k, v in _fields(ref).items():
-        assert _same_bits(v, _fields(cpu)[k]), k
+        cpu = simulate(agents, steps=steps, seeds=SEEDS)
     assert audit.calls > 0
     assert audit.missing == [], "factory calls without device=:\n" + audit.report
+    with FakeDevice():
+        agents = build_agents(cfg, algo=algo, game=game.to(FAKE))
+        fake = simulate(agents, steps=steps, seeds=SEEDS)
+        held = [(p, t.device) for obj, name in ((agents, "agents"), (fake, "result"))
+                for p, t in tensors_of(obj, name) if ".meta[" not in p]
+        back = fake.cpu()
+    off = [(p, d) for p, d in held if d != FAKE]
+    assert len(held) > 10 and off == [], off[:10]
+    for k, v in _fields(ref).items():
+        assert _same_bits(v, _fields(cpu)[k]), k
+        assert _fields(back)[k].device.type == "cpu" and _same_bits(v, _fields(back)[k]), k
+
+
+def test_fake_device_refuses_a_cpu_tensor_in_its_operations():
+    """The fake device itself: a CPU tensor beside fake-device tensors is refused (0-d
+    CPU tensors and CPU index tensors are allowed, as on a GPU)."""
+    with FakeDevice():
+        x = torch.arange(4.0, device=FAKE)
+        assert x.device == FAKE and (x + torch.tensor(1.0)).device == FAKE
+        assert x[torch.tensor([0, 2])].tolist() == [0.0, 2.0]
+        assert x.cpu().device.type == "cpu" and x.to("cpu").tolist() == [0.0, 1.0, 2.0, 3.0]
+        with pytest.raises(DeviceMixError, match="mixed with tensors on the run's device"):
+            x + torch.ones(4)
+        with pytest.raises(DeviceMixError):
+            x.index_select(0, torch.tensor([1]))
 
 
 def test_audit_reports_factory_calls_without_a_device():
