@@ -188,6 +188,25 @@ def test_every_device_path_on_a_machine_without_a_gpu(model, algo, tracker):
         assert _fields(back)[k].device.type == "cpu" and _same_bits(v, _fields(back)[k]), k
 
 
+def test_atom_prior_draws_on_the_fake_device():
+    """The tracker's finite (atom) prior of the exact checks draws on the CPU and moves."""
+    cfg = _cfg("chefworld-4x3", rejuvenation="none")
+    game = cfg.build_game()
+    TH = game.num_thetas
+    atoms = (torch.eye(TH, dtype=game.dtype), torch.full((TH,), 1.0 / TH, dtype=game.dtype))
+    out = {}
+    for dev in ("cpu", FAKE):
+        with FakeDevice():
+            agents = build_agents(cfg, game=game.to(dev))
+            gens = [torch.Generator().manual_seed(s) for s in SEEDS]
+            agents.tracker.reset(gens, atoms=atoms)
+            s0 = torch.zeros(len(SEEDS), dtype=torch.long, device=dev)
+            est = agents.tracker.observe(s0, torch.zeros_like(s0))
+            assert agents.tracker.particles.device == torch.device(dev)
+            out[str(dev)] = est.cpu()
+    assert _same_bits(out["cpu"], out["meta"])
+
+
 def test_fake_device_refuses_a_cpu_tensor_in_its_operations():
     """The fake device itself: a CPU tensor beside fake-device tensors is refused (0-d
     CPU tensors and CPU index tensors are allowed, as on a GPU)."""
