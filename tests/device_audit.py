@@ -149,6 +149,11 @@ class OnFakeDevice(torch.Tensor):
             allowed = [t for t in tree_flatten(args[1])[0] if isinstance(t, torch.Tensor)]
         if name in ("copy_", "copy"):  # a copy may cross devices (either way)
             allowed = [args[0], args[1]]
+        # a 0-d real meta tensor is a scalar that torch's C++ code (an autograd formula:
+        # where(mask, grad, 0)) put on the wrapper's claimed device; its value is lost, and
+        # those formulas use 0. A wrong guess cannot pass unseen: the tests compare every
+        # fake-device result with the CPU run bit for bit.
+        args, kwargs = tree_map(_zero_for_meta_scalar, (args, kwargs))
         for t in tree_flatten((args, kwargs))[0]:
             if not isinstance(t, torch.Tensor) or isinstance(t, OnFakeDevice):
                 continue
@@ -167,6 +172,13 @@ class OnFakeDevice(torch.Tensor):
         if func._schema.is_mutable or name.endswith("_"):
             return args[0] if "out" not in kwargs else kwargs["out"]
         return tree_map(lambda x: OnFakeDevice(x) if isinstance(x, torch.Tensor) else x, out)
+
+
+def _zero_for_meta_scalar(x):
+    if (isinstance(x, torch.Tensor) and not isinstance(x, OnFakeDevice)
+            and x.device.type == "meta" and x.dim() == 0):
+        return torch.zeros((), dtype=x.dtype)
+    return x
 
 
 def _library_stack() -> str:
@@ -205,23 +217,29 @@ class FakeDevice(TorchFunctionMode):
             if dev is not None and torch.device(dev) == FAKE:
                 kwargs["device"] = "cpu"
                 data = args[0] if args and func in DATA_FACTORIES else None
-                if isinstance(data, OnFakeDevice):
-                    args = (data.elem, *args[1:])
+                if isinstance(data, torch.Tensor):  # as data.to(device, dtype): differentiable
+                    kw = {k: v for k, v in kwargs.items() if k == "dtype"}
+                    if isinstance(data, OnFakeDevice):
+                        return data.to(**kw) if kw else data
+                    return _ToFake.apply(data.to(**kw))
                 return OnFakeDevice(func(*args, **kwargs))
-        if func is torch.Tensor.to:
+        if func in (torch.Tensor.to, torch.Tensor.cpu):
             self_, rest = args[0], args[1:]
-            dev = _target(rest, kwargs)
-            if dev == FAKE:
-                kw = {k: v for k, v in kwargs.items() if k != "device"}
-                rest = tuple(a for a in rest if not isinstance(a, (str, torch.device)))
-                if isinstance(self_, OnFakeDevice):
-                    out = self_.elem.to(*rest, **kw)
-                    return self_ if out is self_.elem else OnFakeDevice(out)
-                return OnFakeDevice(self_.to(*rest, **kw, device="cpu").clone()
-                                    if self_.device.type == "cpu" else self_.to(*rest, **kw))
+            dev = torch.device("cpu") if func is torch.Tensor.cpu else _target(rest, kwargs)
+            kw = {k: v for k, v in kwargs.items() if k != "device"}
+            rest = tuple(a for a in rest if not isinstance(a, (str, torch.device)))
+            if dev == FAKE and not isinstance(self_, OnFakeDevice):
+                return _ToFake.apply(self_.to(*rest, **kw))  # a move, differentiable
+            if dev is not None and dev.type == "cpu" and isinstance(self_, OnFakeDevice):
+                return _FromFake.apply(self_).to(*rest, **kw)
+            if dev == FAKE:  # already there: at most a cast
+                return self_.to(*rest, **kw) if rest or kw else self_
         if func in (torch.Tensor.tolist, torch.Tensor.numpy) and isinstance(args[0],
                                                                            OnFakeDevice):
             return func(args[0].elem, *args[1:], **kwargs)
+        if func in _ON_ELEMENTS and isinstance(args[0], OnFakeDevice):
+            # composites whose C++ code makes tensors on the claimed device: run on the CPU
+            return OnFakeDevice(func(args[0].elem, *args[1:], **kwargs))
         # Python numbers that torch turns into a tensor on the other argument's device
         # before dispatch (whose value a meta tensor would lose): as 0-d CPU tensors,
         # which a GPU accepts beside its own tensors
@@ -237,5 +255,30 @@ class FakeDevice(TorchFunctionMode):
         return func(*args, **kwargs)
 
 
+class _ToFake(torch.autograd.Function):
+    """CPU → fake device, with the gradient going back to the CPU (as ``.to`` on a GPU)."""
+
+    @staticmethod
+    def forward(ctx, x):
+        return OnFakeDevice(x.detach().clone())
+
+    @staticmethod
+    def backward(ctx, grad):
+        return grad.elem if isinstance(grad, OnFakeDevice) else grad
+
+
+class _FromFake(torch.autograd.Function):
+    """Fake device → CPU (``.cpu()``), with the gradient going back to the fake device."""
+
+    @staticmethod
+    def forward(ctx, x):
+        return x.elem.clone()
+
+    @staticmethod
+    def backward(ctx, grad):
+        return OnFakeDevice(grad)
+
+
+_ON_ELEMENTS = {torch.nn.functional.one_hot}
 _MORE_FACTORIES = {torch.zeros_like, torch.ones_like, torch.full_like, torch.empty_like,
                    torch.rand_like, torch.randn_like}

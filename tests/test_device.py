@@ -272,12 +272,67 @@ def test_cuda_run_draws_what_the_cpu_run_draws():
     torch.testing.assert_close(cpu.belief_r[:, :2], gpu.belief_r[:, :2], rtol=1e-4, atol=1e-5)
 
 
+# ------------------------------------------------------------------ fit-beta
+@pytest.fixture(scope="module")
+def recorded_traces():
+    """Traces of three episodes (two people) of ChefWorld 4 × 3."""
+    import dataclasses
+
+    from pfhdp_torch.inference.traces import TraceSet, traces_from_result
+
+    cfg = load_model("chefworld-4x3")
+    agents = build_agents(cfg)
+    res = simulate(agents, steps=6, seeds=[0, 1, 2])
+    trs = traces_from_result(res, game=agents.game, model=cfg.name, robot=agents.robot,
+                             tracker=agents.tracker)
+    trs = [dataclasses.replace(t, person=f"p{i % 2}") for i, t in enumerate(trs)]
+    return cfg, TraceSet(trs, agents.game)
+
+
+FITS = [("map", {}, 1), ("grid", {}, 1), ("svi", {"per_person": True}, 1),
+        ("nuts", {}, 1), ("map", {"theta_known": True}, 0), ("grid", {}, 0),
+        ("map", {"per_person": True}, 0)]
+
+
+@pytest.mark.parametrize("method,opts,depth", FITS,
+                         ids=[f"{m}-{'-'.join(o) or 'plain'}-d{d}" for m, o, d in FITS])
+def test_fit_beta_on_the_fake_device_matches_the_cpu(recorded_traces, method, opts, depth):
+    """β fits with the likelihood on the fake device (the tracker's at depth 1, the exact
+    one at depth 0): the same estimate, interval and θ̂ posterior as on the CPU, and a
+    result on the CPU."""
+    import copy
+    import warnings
+
+    from pfhdp_torch import fit_beta
+    from pfhdp_torch.inference.exact import build_exact_model
+
+    cfg, traces = recorded_traces
+    cfg = copy.deepcopy(cfg)
+    cfg.human.depth = depth
+    kw = dict(method=method, seed=0, num_steps=3, grid_size=5, num_particles=10,
+              num_warmup=2, num_samples=4, num_chains=1, num_draws=40, **opts)
+
+    def fit(ts):
+        exact = build_exact_model(ts, cfg, **opts) if depth == 0 else None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return fit_beta(ts, cfg, model=exact, **kw)
+
+    ref = fit(traces)
+    with FakeDevice():
+        got = fit(traces.to(FAKE))
+    assert (got.beta, got.beta_lo, got.beta_hi) == (ref.beta, ref.beta_lo, ref.beta_hi)
+    assert got.theta_posterior.device.type == "cpu"
+    assert _same_bits(got.theta_posterior, ref.theta_posterior)
+
+
 # --------------------------------------------------------------------- CLI
 @pytest.mark.parametrize("argv", [
     ["simulate", "chefworld-4x3", "--steps", "2", "--seeds", "1"],
     ["reproduce", "--smoke", "--figure", "2a"],
     ["sweep", str(ROOT / "sweeps" / "example.toml")],
-], ids=["simulate", "reproduce", "sweep"])
+    ["fit-beta", str(ROOT / "tests" / "does-not-matter.jsonl"), "--model", "chefworld-4x3"],
+], ids=["simulate", "reproduce", "sweep", "fit-beta"])
 def test_device_cuda_without_cuda_fails_before_computing(argv, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     out = tmp_path / "out"

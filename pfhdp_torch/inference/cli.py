@@ -32,7 +32,7 @@ import warnings
 from functools import partial
 from pathlib import Path
 
-from .._argtypes import add_run_options, bounded_float
+from .._argtypes import add_device_option, add_run_options, bounded_float
 from .._argtypes import positive_int as _positive_int
 from .._numerics import MAX_RATIONALITY
 
@@ -118,6 +118,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "large dataset)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_run_options(p)
+    add_device_option(p)
     p.set_defaults(func=run)
     from .compare import add_parser as add_compare
 
@@ -226,6 +227,8 @@ def run(args) -> int:
     save_path = _check_save_model(args.save_model)
     data = load_dataset(args.traces, model=args.model, models_dir=args.models)
     traces, configs = data.traces, data.configs
+    if args.device is not None:  # the likelihood on the device; β and the summaries on the CPU
+        traces = traces.to(args.device)
     for c in configs.values():  # one human model for every game
         if args.depth is not None:
             c.human.depth = args.depth

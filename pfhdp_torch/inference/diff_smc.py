@@ -149,7 +149,7 @@ class DifferentiableSMCFilter(BatchedSMCFilter):
         self.soft_mixing = float(soft_mixing)
         # log Ẑ = offset + logsumexp(state._log_weights); offset is a stop-gradient shift
         # and the log-weights are normalised in value (logsumexp = 0), as in the parent
-        self._offset = torch.zeros(batch_size, dtype=dtype)
+        self._offset = torch.zeros(batch_size, dtype=dtype, device=self.device)
         self._log_n = math.log(num_particles)
 
     # log Ẑ with gradients; the parent's __init__ assigns a zero tensor to it
@@ -187,7 +187,7 @@ class DifferentiableSMCFilter(BatchedSMCFilter):
         return self.soft_mixing * w_bar + (1 - self.soft_mixing) / self.num_particles
 
     def _resampled_log_weights(self, log_weights, idx):
-        lw, cols = log_weights, torch.arange(self.batch_size)
+        lw, cols = log_weights, torch.arange(self.batch_size, device=log_weights.device)
         lse = torch.logsumexp(lw, 0)
         lw_a = lw[idx, cols]
         mean_w = (lse - self._log_n).detach()  # log sg(W̄) relative to the offset

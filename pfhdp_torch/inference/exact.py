@@ -101,6 +101,7 @@ class ExactLikelihood:
         keys = list(games)
         first = games[keys[0]]
         self.dtype = dtype or first.dtype
+        self.device = dev = first.device  # the games' (and the packed moves') device
         self.num_traces = len(traces)
         pk = traces.packed()
         self.packed = pk
@@ -110,7 +111,7 @@ class ExactLikelihood:
         n, M = self.num_traces, self.num_moves
         game_of_move = pk.game[pk.trace]  # [move]
         self._trace_of_move = pk.trace
-        log_prior = torch.full((n, TH), -math.inf, dtype=self.dtype)
+        log_prior = torch.full((n, TH), -math.inf, dtype=self.dtype, device=dev)
         for gi, k in enumerate(keys):
             g = games[k]
             rows = (pk.game == gi).nonzero().flatten()
@@ -119,14 +120,14 @@ class ExactLikelihood:
         self.valid_theta = torch.isfinite(log_prior)
         self._moves_of_game = [(game_of_move == gi).nonzero().flatten() for gi in range(len(keys))]
         self._keys = keys
-        valid_a = torch.zeros(M, AH, dtype=torch.bool)
+        valid_a = torch.zeros(M, AH, dtype=torch.bool, device=dev)
         for gi, k in enumerate(keys):
             valid_a[self._moves_of_game[gi], : games[k].num_actions_h] = True
         self._valid_a = valid_a
         if depth == 0:
             # Q*(s, ·, a_R, θ) once per distinct (game, s, a_R) a move visits:
             # q_rows [row, action_h, theta] (zero-padded), row_of_move [move]
-            code = torch.empty(M, dtype=torch.long)
+            code = torch.empty(M, dtype=torch.long, device=dev)
             base = 0
             for gi, k in enumerate(keys):
                 g, idx = games[k], self._moves_of_game[gi]
@@ -134,8 +135,8 @@ class ExactLikelihood:
                 base += g.num_states * g.num_actions_r
             uniq, self._row_of_move = torch.unique(code, return_inverse=True)
             U = int(uniq.shape[0])
-            q_rows = torch.zeros(U, AH, TH, dtype=self.dtype)
-            valid_u = torch.zeros(U, AH, dtype=torch.bool)
+            q_rows = torch.zeros(U, AH, TH, dtype=self.dtype, device=dev)
+            valid_u = torch.zeros(U, AH, dtype=torch.bool, device=dev)
             for gi, k in enumerate(keys):
                 g, idx = games[k], self._moves_of_game[gi]
                 if not len(idx):
@@ -166,8 +167,10 @@ class ExactLikelihood:
             if beta.shape[0] != self.num_traces:
                 raise ValueError(f"beta per trace must have shape [{self.num_traces}], got "
                                  f"{tuple(beta.shape)}")
-            return beta.to(self.dtype)[self._trace_of_move]
-        return torch.as_tensor(beta, dtype=self.dtype)
+            return beta.to(self.device, self.dtype)[self._trace_of_move]
+        if isinstance(beta, torch.Tensor):  # a move that keeps β's gradient
+            return beta.to(self.device, self.dtype)
+        return torch.as_tensor(beta, dtype=self.dtype, device=self.device)
 
     def log_pi_rows(self, beta) -> torch.Tensor:
         """log π_H(· | s⁽ᵗ⁾, a_R⁽ᵗ⁾, θ; β) (Eq. 1) over every human action at every recorded
@@ -191,7 +194,8 @@ class ExactLikelihood:
         |Θ|); one planner call per game, over the visited states (one β) or the moves."""
         pk = self.packed
         AH = self._valid_a.shape[1]
-        out = torch.zeros(self.num_moves, AH, self.num_thetas, dtype=self.dtype)
+        dev = self.device
+        out = torch.zeros(self.num_moves, AH, self.num_thetas, dtype=self.dtype, device=dev)
         out = out.masked_fill(~self._valid_a[..., None], -math.inf)
         for gi, k in enumerate(self._keys):
             idx = self._moves_of_game[gi]
@@ -200,15 +204,16 @@ class ExactLikelihood:
             planner = self.planners[k]
             g = planner.game
             if bm.dim():  # β per move: evaluate at every move
-                st, b, pos = pk.states[idx], bm[idx], torch.arange(len(idx))
+                st, b, pos = pk.states[idx], bm[idx], torch.arange(len(idx), device=dev)
             else:  # one β: evaluate once per visited state
                 (st, pos), b = self._uniq[gi], bm
             # any belief will do: under the exact-path conditions Qᵈ does not depend on it
             belief = g.prior.to(self.dtype).expand(*st.shape, g.num_thetas)
             x = getattr(planner.evaluate(st, belief, b), field)  # [*, AH_g, AR_g, Θ_g]
             x = x[pos, :, pk.actions_r[idx]]  # [m, AH_g, Θ_g]
-            out = out.index_put((idx[:, None, None], torch.arange(g.num_actions_h)[:, None],
-                                 torch.arange(g.num_thetas)[None, :]), x)
+            out = out.index_put((idx[:, None, None],
+                                 torch.arange(g.num_actions_h, device=dev)[:, None],
+                                 torch.arange(g.num_thetas, device=dev)[None, :]), x)
         return out
 
     def _log_pi_unique(self, beta: torch.Tensor) -> torch.Tensor:
@@ -228,7 +233,7 @@ class ExactLikelihood:
     def log_lik_table(self, beta) -> torch.Tensor:
         """Σ_t log π_H per trace and θ: log p(D_i | θ, β), ``[trace, theta]``."""
         ll = self.log_pi_moves(beta)
-        table = torch.zeros(self.num_traces, self.num_thetas, dtype=ll.dtype)
+        table = torch.zeros(self.num_traces, self.num_thetas, dtype=ll.dtype, device=ll.device)
         return table.index_add(0, self._trace_of_move, ll)
 
     def log_marginal(self, table: torch.Tensor, theta: torch.Tensor | None = None
@@ -265,7 +270,8 @@ class ExactLikelihood:
             best = q.amax(1)
             tol = 1e3 * torch.finfo(q.dtype).eps * best.abs().clamp_min(1.0)
             opt = (chosen >= best - tol).to(q.dtype)
-            n_opt = torch.zeros(self.num_traces, self.num_thetas, dtype=q.dtype).index_add(
+            n_opt = torch.zeros(self.num_traces, self.num_thetas, dtype=q.dtype,
+                                device=q.device).index_add(
                 0, self._trace_of_move, opt)  # [trace, Θ]
             steps = self.traces.lengths.to(q.dtype)
             if theta is not None:
@@ -325,12 +331,14 @@ class ExactBetaModel(BetaModel):
         self.theta_known, self.theta = theta_known, theta
         self.per_person = per_person
         self.person_names, self.person_index = traces.persons()
+        self.person_index = self.person_index.cpu()  # indexes the β sites, on the CPU
         self.share_beta_requested = share_beta
         self.share_beta = False  # β_R enters only through the tracker, which is not needed
         self.prior_loc, self.prior_scale, self.hyper_scale = prior_loc, prior_scale, hyper_scale
         n = self.num_traces
-        self.beta_r = (torch.ones(n, dtype=self.game.dtype) if beta_r is None
-                       else torch.as_tensor(beta_r, dtype=self.game.dtype).expand(n))
+        dev = self.game.device
+        self.beta_r = (torch.ones(n, dtype=self.game.dtype, device=dev) if beta_r is None
+                       else torch.as_tensor(beta_r, dtype=self.game.dtype, device=dev).expand(n))
         self._generation = 0
         self.belief_h = self.tracker_ess = None
         self.reason = "; ".join(sorted({why_exact(g, depth) for g in self.games.values()}))
@@ -420,7 +428,7 @@ def build_exact_model(traces: TraceSet, cfg, *, theta_known: bool = False,
                     for k, g in traces.games.items()}
     beta_r = torch.tensor([t.robot.get("beta_r", configs[k].robot_beta)
                            for t, k in zip(traces, traces.game_keys)],
-                          dtype=next(iter(traces.games.values())).dtype)
+                          dtype=next(iter(traces.games.values())).dtype, device=traces.device)
     return ExactBetaModel(traces, depth=depth, planners=planners, beta_r=beta_r,
                           theta_known=theta_known, per_person=per_person,
                           share_beta=share_beta, prior_loc=prior_loc, prior_scale=prior_scale)

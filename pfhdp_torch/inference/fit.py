@@ -278,7 +278,8 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
     plan_r = plan_h if depth_r == depth_h else BeliefSpacePlanner(game, depth=depth_r,
                                                                   qstar=qstar, **opts)
     default_br = cfg.robot_beta
-    beta_r = torch.tensor([t.robot.get("beta_r", default_br) for t in traces], dtype=game.dtype)
+    beta_r = torch.tensor([t.robot.get("beta_r", default_br) for t in traces], dtype=game.dtype,
+                          device=game.device)
     from ..robot import BayesianRobot
 
     robot = BayesianRobot(plan_r, beta_r=float(beta_r[0]), soft_rationality=lam, human_model=hm)
@@ -330,7 +331,8 @@ def _log_joint(model: BetaModel, v: torch.Tensor, *, seed: int | None = None) ->
     else:
         lp = dist.Normal(loc, scale).log_prob(v[0])  # LogNormal(β) · β = Normal(log β)
     beta = model.beta_per_trace(lat)
-    return lp + group_log_likelihood(model, beta, seed=seed).sum()
+    # the latents (and the prior) stay on the CPU; the likelihood runs on the game's device
+    return lp + group_log_likelihood(model, beta, seed=seed).sum().to(lp.device)
 
 
 def _optimise(model: BetaModel, guide, *, num_steps: int, lr: float, progress) -> list[float]:
@@ -496,7 +498,9 @@ def _all_optimal(model: BetaModel, beta_trace) -> tuple[bool, float]:
     if hasattr(model, "all_optimal"):  # the exact model checks its packed moves
         return model.all_optimal(beta_trace)
     with torch.no_grad():
-        beta = beta_trace
+        beta = beta_trace  # on the game's device (the latents may be on the CPU)
+        if isinstance(beta, torch.Tensor):
+            beta = beta.to(model.game.device)
         b_h = model.beliefs(beta, seed=model.settings.seed)
         if isinstance(beta, torch.Tensor) and beta.dim() == 1:
             beta = beta[:, None].expand(model.num_traces, model.num_steps)
@@ -579,7 +583,9 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         result.notes.append(f"exact likelihood without a tracker: {model.reason}")
         result.diagnostics["likelihood"] = "exact"
         result.settings["models"] = list(traces.games)
-    result._data = (model.states, model.actions_r, model.actions_h, model.mask)
+    # a fit's result is on the CPU, whatever device the likelihood ran on
+    result._data = tuple(x.cpu() for x in (model.states, model.actions_r, model.actions_h,
+                                           model.mask))
     br = model.beta_r
     result.settings.update({
         "theta_known": model.theta_known, "per_person": model.per_person,
@@ -651,7 +657,7 @@ def _fit_grid(model: BetaModel, g: torch.Generator, *, size: int, width: float,
     lo, hi = math.exp(_grid_quantile(u, dens, 0.05)), math.exp(_grid_quantile(u, dens, 0.95))
     idx = torch.multinomial(mass, num_draws, replacement=True, generator=g)
     jitter = (torch.rand(num_draws, generator=g, dtype=torch.float64) - 0.5) * du
-    theta_post = (mass[:, None, None] * model.theta_posterior(tables.double())).sum(0)
+    theta_post = (mass[:, None, None] * model.theta_posterior(tables.double()).cpu()).sum(0)
     diag = {"grid_size": size, "grid_log_beta": [float(u[0]), float(u[-1])],
             "grid_edge_mass": edge}
     return _Posterior(point=med, mean=float((mass * u.exp()).sum()), lo=lo, hi=hi,
@@ -1006,7 +1012,7 @@ def _result(model: BetaModel, method: str, post: _Posterior) -> FitResult:
         warnings.warn(msg, RationalityUnidentifiedWarning, stacklevel=4)
     return FitResult(method=method, beta=float(point), beta_mean=float(mean),
                      beta_lo=float(lo), beta_hi=float(hi),
-                     theta_posterior=post.theta_post.to(model.game.dtype).detach(),
+                     theta_posterior=post.theta_post.to("cpu", model.game.dtype).detach(),
                      trace_ids=[], draws=draws, person_beta=person_beta, elbo=post.elbo,
                      diagnostics=post.diag, all_optimal=all_opt, notes=notes, grid=post.grid)
 

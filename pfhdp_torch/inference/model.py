@@ -131,12 +131,13 @@ class BetaModel:
         self.theta = theta
         self.per_person = per_person
         self.person_names, self.person_index = traces.persons()
+        self.person_index = self.person_index.cpu()  # indexes the β sites, on the CPU
         self.share_beta = share_beta
         self.prior_loc, self.prior_scale, self.hyper_scale = prior_loc, prior_scale, hyper_scale
         n = self.num_traces
         if beta_r is None:
-            beta_r = torch.full((n,), float(robot.beta_r), dtype=game.dtype)
-        self.beta_r = torch.as_tensor(beta_r, dtype=game.dtype).expand(n)
+            beta_r = torch.full((n,), float(robot.beta_r), dtype=game.dtype, device=game.device)
+        self.beta_r = torch.as_tensor(beta_r, dtype=game.dtype, device=game.device).expand(n)
         self._generation = 0
         self.belief_h = self.tracker_ess = None
         if not share_beta:
@@ -163,7 +164,8 @@ class BetaModel:
         if st.atoms is not None and st.kappa is None and st.enumerate_atoms:
             b_h, _ = exact_atom_tracker(self.robot, st.atoms[0], st.atoms[1], self.states,
                                         self.actions_r, self.actions_h, beta_r=beta_r)
-            return b_h, torch.full(self.states.shape, float("nan"), dtype=self.game.dtype)
+            return b_h, torch.full(self.states.shape, float("nan"), dtype=self.game.dtype,
+                                   device=self.game.device)
         base = st.seed if seed is None else seed
         gens = [torch.Generator().manual_seed(base * 100_003 + i) for i in range(self.num_traces)]
         tracker = DifferentiableTracker(
@@ -172,7 +174,8 @@ class BetaModel:
             resampling=st.resampling)
         guess = None
         if st.initial_guess is not None:
-            guess = torch.as_tensor(st.initial_guess, dtype=self.game.dtype).expand(
+            guess = torch.as_tensor(st.initial_guess, dtype=self.game.dtype,
+                                    device=self.game.device).expand(
                 self.num_traces, -1)
         b_h, _, ess = tracker.run(self.states, self.actions_r, self.actions_h, gens,
                                   beta_r=beta_r, atoms=st.atoms, initial_guess=guess)
@@ -191,7 +194,7 @@ class BetaModel:
             self._generation += 1
             seed = self.settings.seed + self._generation
         beta_r = beta_trace if isinstance(beta_trace, torch.Tensor) else torch.tensor(
-            float(beta_trace), dtype=self.game.dtype)
+            float(beta_trace), dtype=self.game.dtype, device=self.game.device)
         b_h, ess = self.track(beta_r, seed=seed)
         self.tracker_ess = ess.detach()
         return b_h
@@ -203,6 +206,8 @@ class BetaModel:
             beta_trace: β as a float, a 0-d tensor, or per trace ``[trace]``.
             seed: the tracker's random numbers with ``share_beta`` (see :meth:`beliefs`).
         """
+        if isinstance(beta_trace, torch.Tensor):  # latents may be on the CPU: β moves here
+            beta_trace = beta_trace.to(self.game.device)
         b_h = self.beliefs(beta_trace, seed=seed)
         beta = beta_trace
         if isinstance(beta, torch.Tensor) and beta.dim() == 1:
@@ -245,16 +250,19 @@ class BetaModel:
         import pyro
         import pyro.distributions as dist
 
-        dtype = self.game.dtype
-        loc = torch.tensor(self.prior_loc, dtype=dtype)
-        scale = torch.tensor(self.prior_scale, dtype=dtype)
+        # the β sites live on the CPU (Pyro's draws and guides with them, the same on every
+        # device); β moves to the game's device in log_pi
+        dtype, dev = self.game.dtype, torch.device("cpu")
+        loc = torch.tensor(self.prior_loc, dtype=dtype, device=dev)
+        scale = torch.tensor(self.prior_scale, dtype=dtype, device=dev)
         if not self.per_person:
             return pyro.sample("beta", dist.LogNormal(loc, scale))
         m = pyro.sample("log_beta_loc", dist.Normal(loc, scale))
         s = pyro.sample("log_beta_scale",
-                        dist.HalfNormal(torch.tensor(self.hyper_scale, dtype=dtype)))
+                        dist.HalfNormal(torch.tensor(self.hyper_scale, dtype=dtype, device=dev)))
         with pyro.plate("persons", len(self.person_names), dim=-1):
-            z = pyro.sample("log_beta_z", dist.Normal(torch.zeros((), dtype=dtype), 1.0))
+            z = pyro.sample("log_beta_z",
+                            dist.Normal(torch.zeros((), dtype=dtype, device=dev), 1.0))
             beta_p = pyro.deterministic("beta", (m + s * z).exp())
         return beta_p[self.person_index]  # [trace]
 

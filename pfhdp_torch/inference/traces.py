@@ -125,6 +125,10 @@ class TraceSet:
 
     Attributes:
         traces, games, game_keys, source; :attr:`game` is the game of a one-game set.
+
+    The traces themselves are kept on the CPU; the tensors built from them
+    (:meth:`packed`, :meth:`padded`, :meth:`thetas`, …) are on the games' device
+    (:meth:`to` moves the games).
     """
 
     def __init__(self, traces: Sequence[Trace], game: CIRLGame | None = None, source=None, *,
@@ -176,13 +180,26 @@ class TraceSet:
         return next(iter(self.games.values()))
 
     @property
+    def device(self) -> torch.device:
+        """The device of the games (the CPU for a set without games)."""
+        return next(iter(self.games.values())).device if self.games else torch.device("cpu")
+
+    def to(self, device: torch.device | str) -> TraceSet:
+        """The same traces with their games on ``device`` (``self`` when already there)."""
+        games = {k: g.to(device=device) for k, g in self.games.items()}
+        if all(games[k] is g for k, g in self.games.items()):
+            return self
+        return TraceSet(self.traces, games=games, game_keys=self.game_keys, source=self.source)
+
+    @property
     def ids(self) -> list[str]:
         return [t.trace_id for t in self.traces]
 
     @property
     def lengths(self) -> torch.Tensor:
         """Steps per trace, ``[trace]``."""
-        return torch.tensor([t.num_steps for t in self.traces], dtype=torch.long)
+        return torch.tensor([t.num_steps for t in self.traces], dtype=torch.long,
+                            device=self.device)
 
     @property
     def num_moves(self) -> int:
@@ -192,7 +209,8 @@ class TraceSet:
     def game_index(self) -> torch.Tensor:
         """The game of each trace as an index into ``list(games)``, ``[trace]`` long."""
         pos = {k: i for i, k in enumerate(self.games)}
-        return torch.tensor([pos[k] for k in self.game_keys], dtype=torch.long)
+        return torch.tensor([pos[k] for k in self.game_keys], dtype=torch.long,
+                            device=self.device)
 
     def subset(self, index: Sequence[int]) -> TraceSet:
         """The traces at ``index`` (same games)."""
@@ -211,15 +229,17 @@ class TraceSet:
     def packed(self) -> PackedTraces:
         """Every move end to end, with index tensors (cost and memory linear in the number
         of moves; see :class:`PackedTraces`)."""
-        lengths = self.lengths
-        offsets = torch.zeros(len(self) + 1, dtype=torch.long)
+        lengths, dev = self.lengths, self.device
+        offsets = torch.zeros(len(self) + 1, dtype=torch.long, device=dev)
         torch.cumsum(lengths, 0, out=offsets[1:])
 
-        def cat(xs):
-            return torch.cat(xs) if xs else torch.zeros(0, dtype=torch.long)
+        def cat(xs):  # the traces' CPU tensors, moved to the games' device
+            return (torch.cat(xs).to(dev) if xs
+                    else torch.zeros(0, dtype=torch.long, device=dev))
 
-        trace = torch.repeat_interleave(torch.arange(len(self)), lengths)
-        step = torch.arange(int(offsets[-1])) - offsets[:-1].repeat_interleave(lengths)
+        trace = torch.repeat_interleave(torch.arange(len(self), device=dev), lengths)
+        step = (torch.arange(int(offsets[-1]), device=dev)
+                - offsets[:-1].repeat_interleave(lengths))
         return PackedTraces(
             states=cat([t.states for t in self.traces]),
             actions_r=cat([t.actions_r for t in self.traces]),
@@ -232,17 +252,18 @@ class TraceSet:
         layout; the exact likelihood uses :meth:`packed`.)"""
         pk = self.packed()
         n, T = len(self.traces), int(self.lengths.max())
-        mask = torch.zeros(n, T, dtype=torch.bool)
+        mask = torch.zeros(n, T, dtype=torch.bool, device=self.device)
         mask[pk.trace, pk.step] = True
         # each slot's source move: its own, or the trace's last one past the end
         last = pk.offsets[1:] - 1  # [trace]
-        src = torch.minimum(pk.offsets[:-1, None] + torch.arange(T), last[:, None])
+        src = torch.minimum(pk.offsets[:-1, None] + torch.arange(T, device=self.device),
+                            last[:, None])
         return pk.states[src], pk.actions_r[src], pk.actions_h[src], mask
 
     def thetas(self) -> torch.Tensor:
         """θ̂ per trace, ``[trace]`` long, −1 where unknown."""
         return torch.tensor([-1 if t.theta is None else t.theta for t in self.traces],
-                            dtype=torch.long)
+                            dtype=torch.long, device=self.device)
 
     def persons(self) -> tuple[list[str], torch.Tensor]:
         """(person names in first-seen order, person index per trace ``[trace]``); a trace
@@ -252,7 +273,7 @@ class TraceSet:
         for t in self.traces:
             p = t.person if t.person is not None else f"trace:{t.trace_id}"
             idx.append(pos.setdefault(p, len(pos)))
-        return list(pos), torch.tensor(idx, dtype=torch.long)
+        return list(pos), torch.tensor(idx, dtype=torch.long, device=self.device)
 
 
 # =================================================================== reading
