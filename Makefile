@@ -26,6 +26,7 @@ test-gpu: $(STAMP)
 	$(BIN)/python benchmarks/bench_device.py
 
 bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_batch.py
 	$(BIN)/python benchmarks/bench_step.py
 	$(BIN)/python benchmarks/bench_threads.py
 

@@ -250,7 +250,7 @@ def _axes(grid, fail) -> dict:
         for v in values:
             if isinstance(v, (dict, list)):
                 fail(f"[grid] {key!r}: values must be numbers, strings or booleans, got {v!r}")
-            if any(v == s and type(v) is type(s) for s in seen):
+            if v in seen:  # 1 and 1.0 are the same value of a model-file key
                 fail(f"[grid] {key!r}: {v!r} is listed more than once")
             seen.append(v)
     _check_names(axes, fail)
@@ -419,8 +419,10 @@ def sweep(spec: SweepSpec | str | Path, *, out: str | Path, executor=None,
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
+        t_start = time.perf_counter()
         with executor:
-            describe = executor.describe()
+            describe = {**executor.describe(),
+                        "executor_start_seconds": round(time.perf_counter() - t_start, 3)}
             with progress_bar(sum(j.unit.steps for j in todo), f"sweep {spec.name}",
                               progress) as bar:
                 finished = []
@@ -441,6 +443,7 @@ def sweep(spec: SweepSpec | str | Path, *, out: str | Path, executor=None,
     computed = [j.unit for j in todo]
     atomic_write(out / "timings.json", json_bytes(
         {"units": dict(zip([p.stem for p in paths], recorded_seconds(paths))),
+         "units_cpu": dict(zip([p.stem for p in paths], recorded_seconds(paths, "cpu_seconds"))),
          "this_run_seconds": round(seconds, 3),
          "computed_this_run": [j.path.stem for j in todo], **describe}))
     return SweepRun(spec, out, data, computed, reused, seconds, files)
