@@ -554,10 +554,11 @@ class BeliefSpacePlanner:
         grad = torch.is_grad_enabled() and (
             belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad)
             or (tables is not None and tables[0].requires_grad))
-        q = torch.empty(G, AH, AR, TH, N, dtype=dtype)
+        dev = belief.device
+        q = torch.empty(G, AH, AR, TH, N, dtype=dtype, device=dev)
         log_pi = torch.empty_like(q)
-        w = torch.empty(G, AR, TH, N, dtype=dtype)
-        util = torch.empty(G, AR, N, dtype=dtype)
+        w = torch.empty(G, AR, TH, N, dtype=dtype, device=dev)
+        util = torch.empty(G, AR, N, dtype=dtype, device=dev)
         step = G if grad else max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
         parts = []
         for lo in range(0, G, step):
@@ -592,8 +593,8 @@ class BeliefSpacePlanner:
             contraction over a' and of Eqs. 3 and 1 is computed (Θ times less of that work);
             otherwise it evaluates every θ and gathers.
         """
-        state = torch.as_tensor(state, dtype=torch.long)
-        theta = torch.as_tensor(theta, dtype=torch.long)
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
+        theta = torch.as_tensor(theta, dtype=torch.long, device=self.game.device)
         const = isinstance(beta, (int, float)) or (
             isinstance(beta, torch.Tensor) and beta.dim() == 0 and not beta.requires_grad)
         if self.depth != 1 or not const or state.dim() != 1:
@@ -606,7 +607,7 @@ class BeliefSpacePlanner:
         G, N = belief.shape[:2]
         AH, AR, K = game.next_state.shape[1:]
         L = AH * AR * K * AR
-        out = torch.empty(G, AR, N, dtype=belief.dtype)
+        out = torch.empty(G, AR, N, dtype=belief.dtype, device=belief.device)
         step = max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
         for lo in range(0, G, step):
             s_c = state[lo:lo + step]
