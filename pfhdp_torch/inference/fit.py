@@ -753,8 +753,7 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
         notes.append("the log posterior is not concave at the mode; the interval falls "
                      "back to the prior's spread")
         cov = torch.eye(1, dtype=torch.float64) * model.prior_scale ** 2
-    draws_u = _mvn_draws(torch.distributions.MultivariateNormal(v_hat.double(), cov),
-                         num_draws, g)
+    draws_u = _mvn_draws(v_hat.double(), cov, num_draws, g)
     sd = math.sqrt(float(cov[0, 0]))
     _, mean, lo, hi = _interval_normal(u_hat, sd)
     point_trace = model.beta_per_trace(_unpack(model, v_hat))
