@@ -1,6 +1,6 @@
 """Recovery, calibration and speed of ``fit_beta`` on simulated ChefWorld 4 × 3 traces.
 
-Three parts (all single-threaded torch):
+Four parts (all single-threaded torch):
 
 * ``recovery`` — for each true β ∈ {0.5, 1, 2, 5} and each repetition, simulate 10 traces ×
   200 steps with ``pfhdp simulate``'s agents (the human and the robot's model of her share
@@ -10,15 +10,22 @@ Three parts (all single-threaded torch):
   killed run keeps its rows; ``--resume`` skips the fits already there).
 * ``sbc`` — simulation-based calibration (Talts et al. 2018): draw β from the fit's prior
   LogNormal(0, 1), simulate a small data set (3 traces × 100 steps), take L = 99 draws
-  from the exact grid posterior and record the rank of the true β among them. Under a
+  from the method's posterior (NUTS: one chain of L · thin draws, every thin-th kept
+  against autocorrelation; the rows record the chain's bulk ESS) and record the rank of
+  the true β among them. Under a
   calibrated posterior the ranks are uniform on {0, …, L}: a χ² test over 10 bins gives
   the p-value, the rank histogram is written to ``--png``.
-* ``timing`` — wall time of one MAP fit of 10 × 200 traces, one share-beta MAP fit and
-  one NUTS fit (500 warm-up + 500 draws per chain).
+* ``timing`` — wall and CPU time of one MAP fit of 10 × 200 traces, one share-beta MAP
+  fit (``--check-grid``: against the grid posterior of the same density) and one NUTS fit
+  (500 warm-up + 500 draws per chain).
+* ``error`` — where the error of the posterior mean at one β comes from: the recovery fit
+  against fits with θ̂ known, with the human's own estimate b_H instead of the fit's
+  tracker, and with a wider prior (:func:`error`).
 
     python benchmarks/bench_fit_beta.py recovery --reps 20 --methods map grid nuts --out rec.jsonl
     python benchmarks/bench_fit_beta.py sbc --draws 100 --out sbc.jsonl --png sbc.png
-    python benchmarks/bench_fit_beta.py timing
+    python benchmarks/bench_fit_beta.py timing --fits share --check-grid
+    python benchmarks/bench_fit_beta.py error --beta 0.5 --reps 10 --out err.jsonl
     python benchmarks/bench_fit_beta.py table rec.jsonl          # the README table
     python benchmarks/bench_fit_beta.py recovery --smoke          # seconds: pipeline check
 """
@@ -103,6 +110,62 @@ def recovery(args) -> None:
                     "robot_model": cfg.human.robot_model})
 
 
+#: the fits of ``error``: (name, θ̂ known, the human's own b_H, prior sd of log β)
+ERROR_VARIANTS = (("grid", False, False, 1.0), ("grid_theta_known", True, False, 1.0),
+                  ("grid_human_bh", False, True, 1.0),
+                  ("grid_human_bh_theta_known", True, True, 1.0),
+                  ("grid_human_bh_theta_known_prior_sd3", True, True, 3.0),
+                  ("grid_human_bh_prior_sd3", False, True, 3.0))
+
+
+def error(args) -> None:
+    """Where the error of the posterior mean comes from, at one β on the recovery
+    protocol's traces (the same seeds): the grid posterior as in ``recovery``; with θ̂
+    known; with the human's own estimate b_H(b_R) as simulated instead of the fit's
+    tracker run (no tracker approximation left); both (the exact data-generating model);
+    and those with a 3× wider prior (how much the prior pulls). Diagnostics only: the
+    protocol's fit is the first."""
+    cfg = load_model(args.model)
+    game = cfg.build_game()
+    out = Path(args.out) if args.out else None
+    beta = args.beta
+    for rep in range(args.first_rep, args.first_rep + args.reps):
+        seeds = [10_000 * rep + int(beta * 100) + i for i in range(args.traces)]
+        ts, result = _traces(cfg, game, beta, seeds, args.steps)
+        for name, known, own, scale in ERROR_VARIANTS:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RationalityUnidentifiedWarning)
+                bm = build_beta_model(ts, cfg, seed=rep, theta_known=known, prior_scale=scale)
+                if own:  # the estimate she acted on at every step (traces keep every step)
+                    bm.belief_h = result.belief_h[:, :bm.num_steps].to(bm.belief_h.dtype)
+                fit = fit_beta(ts, cfg, method="grid", model=bm, seed=rep)
+            d = fit.draws["log_beta"]
+            _append(out, {"variant": name, "beta": beta, "rep": rep, "mean": fit.beta_mean,
+                          "lo": fit.beta_lo, "hi": fit.beta_hi, "mean_log": float(d.mean()),
+                          "sd_log": float(d.std()), "median": fit.beta,
+                          "covered": fit.beta_lo <= beta <= fit.beta_hi})
+
+
+def error_table(rows) -> str:
+    """Per variant: bias of the posterior mean of β (± s.e.), its sd over repetitions, the
+    mean posterior sd of log β, the mean absolute relative error and the coverage."""
+    out = ["| fit | reps | bias of the posterior mean (± s.e.) | sd over reps | posterior sd "
+           "of log β (mean) | mean abs. rel. error | 90 % interval covers β |",
+           "|---|---|---|---|---|---|---|"]
+    for name, *_ in ERROR_VARIANTS:
+        rs = [r for r in rows if r["variant"] == name]
+        if not rs:
+            continue
+        n, beta = len(rs), rs[0]["beta"]
+        err = torch.tensor([(r["mean"] - beta) / beta for r in rs], dtype=torch.float64)
+        spread = float(err.std()) if n > 1 else float("nan")
+        sd_post = sum(r["sd_log"] for r in rs) / n
+        out.append(f"| {name} | {n} | {float(err.mean()):+.1%} (± {spread / math.sqrt(n):.1%}) "
+                   f"| {spread:.1%} | {sd_post:.1%} | {float(err.abs().mean()):.1%} "
+                   f"| {sum(r['covered'] for r in rs)}/{n} |")
+    return "\n".join(out)
+
+
 def table(rows) -> str:
     out = ["| method | β | mean rel. error of the posterior mean (max) | rel. error of the "
            "point estimate | 90 % interval covers β | θ̂ MAP correct | fit time (s) |",
@@ -117,6 +180,28 @@ def table(rows) -> str:
             f"| {sum(r['covered'] for r in rs)}/{n} "
             f"| {sum(r['theta_correct'] for r in rs) / n:.0%} "
             f"| {sum(r['fit_s'] for r in rs) / n:.1f} |")
+    return "\n".join(out)
+
+
+def decomposition(rows) -> str:
+    """Bias against spread of the posterior mean over the repetitions, per method and β:
+    the mean signed relative error (± its standard error), the sd of the relative error
+    over repetitions, and the mean posterior sd of log β (≈ the relative sd of β; from
+    the 90 % interval, (log hi − log lo) / 3.29) that a calibrated posterior should
+    match it with."""
+    out = ["| method | β | reps | bias of the posterior mean (± s.e.) | sd over reps | "
+           "posterior sd of log β (mean) | mean abs. rel. error |",
+           "|---|---|---|---|---|---|---|"]
+    for method, beta in sorted({(r["method"], r["beta"]) for r in rows}):
+        rs = [r for r in rows if r["method"] == method and r["beta"] == beta]
+        n = len(rs)
+        err = torch.tensor([(r["mean"] - beta) / beta for r in rs], dtype=torch.float64)
+        spread = float(err.std()) if n > 1 else float("nan")
+        # the posterior sd of log β from the 90 % interval (every method has one)
+        sd_post = sum(math.log(r["hi"] / r["lo"]) for r in rs) / (2 * 1.6448536 * n)
+        out.append(f"| {method} | {beta:g} | {n} | {float(err.mean()):+.1%} "
+                   f"(± {spread / math.sqrt(n):.1%}) | {spread:.1%} | {sd_post:.1%} "
+                   f"| {float(err.abs().mean()):.1%} |")
     return "\n".join(out)
 
 
@@ -198,14 +283,18 @@ class _Clock:
         return f"{self.wall:.1f} s wall, {self.cpu:.1f} s CPU (load {self.load:.1f})"
 
 
-def _parabola_max(x: torch.Tensor, y: torch.Tensor) -> float:
-    """The vertex of the parabola through the grid maximum of y(x) and its neighbours."""
-    i = min(max(int(y.argmax()), 1), len(x) - 2)
-    (x0, x1, x2), (y0, y1, y2) = x[i - 1:i + 2].tolist(), y[i - 1:i + 2].tolist()
-    den = (x0 - x1) * (x0 - x2) * (x1 - x2)
-    a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
-    b = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
-    return -b / (2 * a) if a < 0 else x1
+def _quadratic_mode(x: torch.Tensor, y: torch.Tensor, drop: float = 2.0) -> float:
+    """The vertex of the least-squares parabola through the points of y(x) within
+    ``drop`` of its maximum (robust to small jumps of y between grid points)."""
+    keep = y >= y.max() - drop
+    if int(keep.sum()) < 3:
+        i = min(max(int(y.argmax()), 1), len(x) - 2)
+        keep = torch.zeros_like(keep)
+        keep[i - 1:i + 2] = True
+    xs, ys = x[keep].double(), y[keep].double()
+    a, b, _ = torch.linalg.lstsq(torch.stack([xs * xs, xs, torch.ones_like(xs)], 1),
+                                 ys[:, None]).solution[:, 0].tolist()
+    return -b / (2 * a) if a < 0 else float(x[int(y.argmax())])
 
 
 def timing(args) -> None:
@@ -229,7 +318,7 @@ def timing(args) -> None:
                 grid = fit_beta(ts, cfg, method="grid", share_beta=True,
                                 grid_size=args.grid_size)
             u, dens = grid.grid
-            mode = math.exp(_parabola_max(u, dens.log() - u))  # the density of β
+            mode = math.exp(_quadratic_mode(u, dens.log() - u))  # the density of β
             sd_grid = float(grid.draws["log_beta"].std())
             print(f"grid --share-beta ({args.grid_size} points × 2): {c}: mode of the β "
                   f"density {mode:.4f} (MAP {fit.beta:.4f}), mean {grid.beta_mean:.4f} "
@@ -276,6 +365,13 @@ def main(argv=None):
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", default=None)
     s.add_argument("--png", default=None)
+    e = sub.add_parser("error", parents=[common])
+    e.add_argument("--beta", type=float, default=0.5)
+    e.add_argument("--reps", type=int, default=10)
+    e.add_argument("--first-rep", type=int, default=0)
+    e.add_argument("--traces", type=int, default=10)
+    e.add_argument("--steps", type=int, default=200)
+    e.add_argument("--out", default=None)
     t = sub.add_parser("timing", parents=[common])
     t.add_argument("--traces", type=int, default=10)
     t.add_argument("--steps", type=int, default=200)
@@ -294,8 +390,12 @@ def main(argv=None):
                 if x.strip()]
         if rows and "rank" in rows[0]:
             report_sbc(rows, png=args.png)
+        elif rows and "variant" in rows[0]:
+            print(error_table(rows))
         else:
             print(table(rows))
+            print()
+            print(decomposition(rows))
         return
     torch.set_num_threads(args.threads)
     if args.cmd == "recovery":
@@ -305,6 +405,8 @@ def main(argv=None):
         recovery(args)
     elif args.cmd == "sbc":
         sbc(args)
+    elif args.cmd == "error":
+        error(args)
     else:
         timing(args)
 

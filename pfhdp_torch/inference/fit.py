@@ -255,8 +255,9 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
 
     When nothing in the likelihood depends on the human's tracker (depth 0, |Θ| = 1 or a
     one-action robot) the model is an :class:`~.exact.ExactBetaModel`: no tracker, moves
-    packed over every game of the traces (``cfg`` may then map each game to its model
-    file)."""
+    packed over every game of the traces. Otherwise, for traces of several games (``cfg``
+    mapping each game to its model file), a :class:`~.model.MultiGameBetaModel`: each
+    game's own model on its traces, their log-likelihoods summed."""
     from .exact import build_exact_model
 
     exact = build_exact_model(traces, cfg, theta_known=theta_known, per_person=per_person,
@@ -264,9 +265,11 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                               prior_scale=prior_scale)
     if exact is not None:
         return exact
-    if not isinstance(cfg, ModelConfig):
-        raise FitError("traces of several games can be fitted together only when the "
-                       "likelihood needs no tracker (depth 0, |Θ| = 1 or a one-action robot)")
+    if not isinstance(cfg, ModelConfig):  # several games: one model per game, summed
+        return _build_multi_game(traces, cfg, theta_known=theta_known, per_person=per_person,
+                                 share_beta=share_beta, prior_loc=prior_loc,
+                                 prior_scale=prior_scale, num_particles=num_particles,
+                                 tracker=tracker, seed=seed)
     game = traces.game
     depth_h = cfg.human.depth
     depth_r = _uniform(traces, "robot", "depth", cfg.robot_depth)
@@ -299,6 +302,31 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
     return BetaModel(traces, plan_h, robot, tracker=tracker, beta_r=beta_r,
                      theta_known=theta_known, per_person=per_person, share_beta=share_beta,
                      prior_loc=prior_loc, prior_scale=prior_scale)
+
+
+def _build_multi_game(traces: TraceSet, cfg, *, theta_known, per_person, share_beta,
+                      prior_loc, prior_scale, num_particles, tracker, seed):
+    """A :class:`~.model.MultiGameBetaModel` over traces of several games whose likelihood
+    needs the tracker: each game's :func:`build_beta_model` (its own model file's planner,
+    robot and tracker settings) on its traces, one β (or one per person) across them."""
+    from .datasets import common_setting
+    from .model import MultiGameBetaModel
+
+    configs = dict(cfg)
+    missing = [k for k in traces.games if k not in configs]
+    if missing:
+        raise FitError(f"no model file for game(s) {missing[:5]} of the traces")
+    used = {k: configs[k] for k in traces.games}
+    depth = common_setting(used, "human", "depth")  # one human model for every game
+    common_setting(used, "human", "robot_model")
+    parts = {k: build_beta_model(sub, configs[k], theta_known=theta_known,
+                                 share_beta=share_beta, prior_loc=prior_loc,
+                                 prior_scale=prior_scale, num_particles=num_particles,
+                                 tracker=tracker, seed=seed)
+             for k, sub in traces.by_game().items()}
+    return MultiGameBetaModel(traces, parts, depth=depth, theta_known=theta_known,
+                              per_person=per_person, share_beta=share_beta,
+                              prior_loc=prior_loc, prior_scale=prior_scale)
 
 
 # ------------------------------------------------------------------ fitting
@@ -342,7 +370,8 @@ def _optimise(model: BetaModel, guide, *, num_steps: int, lr: float, progress) -
     # θ̂ is summed out exactly by TraceEnum_ELBO; observed (theta_known) nothing is left to
     # enumerate and the plain ELBO is the same objective
     # (the exact model sums θ̂ out inside its factor: nothing to enumerate either)
-    plain = model.theta_known or getattr(model, "lik", None) is not None
+    plain = (model.theta_known or getattr(model, "lik", None) is not None
+             or getattr(model, "factor_only", False))
     elbo = Trace_ELBO() if plain else TraceEnum_ELBO(max_plate_nesting=2)
     optim = ClippedAdam({"lr": lr, "lrd": 0.02 ** (1 / max(num_steps, 1)), "clip_norm": 10.0})
     svi = SVI(model, guide, optim, elbo)
@@ -542,8 +571,10 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         per_person: one β per person, hierarchical prior (MAP/SVI only).
         share_beta: the robot's model of the human has the human's β (β_R = β).
         prior_loc, prior_scale: μ₀, σ₀ of the LogNormal prior of β.
-        num_steps: optimisation steps (default 300 for MAP, 600 for SVI).
-        lr: Adam learning rate (decayed 50× over the run).
+        num_steps: optimisation steps (default 100 for MAP, 400 for SVI).
+        lr: Adam learning rate (decayed 50× over the run). (Neither is used by the MAP of
+            one shared β, ``share_beta`` without ``per_person``: a Newton–secant search
+            on log β through the tracker, :func:`_fit_shared_map`.)
         num_particles: N_b of the fit's tracker (default: the traces' recorded N_b).
         tracker: full tracker settings (overrides ``num_particles``).
         grid_size, grid_width: grid points (default 201; 41 with ``share_beta``) over
@@ -556,8 +587,12 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
             chains (run one after the other).
 
     ``traces`` may span several games (each trace's ``model``); ``cfg`` is then
-    ``{game key: ModelConfig}`` and the likelihood must need no tracker (depth 0,
-    |Θ| = 1 or a one-action robot): one likelihood, one posterior across the games.
+    ``{game key: ModelConfig}``: one likelihood, one posterior across the games — the
+    exact tracker-free one when no game needs the tracker (depth 0, |Θ| = 1 or a
+    one-action robot), else the sum of each game's tracker likelihood
+    (:class:`~.model.MultiGameBetaModel`). With ``per_person`` and ``method="map"`` on the
+    exact depth-0 path the population (m, log s) is fitted by empirical Bayes
+    (:mod:`.hierarchical`).
     Returns:
         :class:`FitResult`.
     """
@@ -669,8 +704,13 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                    num_draws, seed, progress) -> _Posterior:
     """MAP (AutoDelta, then the Laplace approximation on the unconstrained latents) or
     SVI (AutoNormal) on the enumerated Pyro model."""
+    from . import hierarchical
+
+    if method == "map" and hierarchical.applies(model):
+        return _fit_per_person_map(model, g, num_draws=num_draws, progress=progress)
     if (method == "map" and model.share_beta and not model.per_person
-            and getattr(model, "lik", None) is None):  # β through the tracker
+            and getattr(model, "lik", None) is None
+            and not getattr(model, "factor_only", False)):  # β through the tracker
         return _fit_shared_map(model, g, num_draws=num_draws, progress=progress)
     steps = num_steps or (100 if method == "map" else 400)
     v0 = _exact_newton_start(model) if method == "map" else None
@@ -681,6 +721,11 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                                        progress=progress)
     diag: dict = {"elbo_final": elbo[-1] if elbo else None}
     notes: list[str] = []
+    if method == "map" and model.per_person:
+        notes.append("per-person MAP by Adam on the joint mode in the non-centred "
+                     "coordinates (the likelihood needs the planner or the tracker): the "
+                     "population location exp(m) is poorly determined there; the "
+                     "per-person β are the reliable part (docs/datasets.md)")
     if method == "map":
         v_hat, v, cov = _laplace(model, v0, notes)
         draws_u = _mvn_draws(v.double(), cov.double(), num_draws, g)
@@ -703,21 +748,69 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
                       diag=diag, notes=notes, elbo=elbo)
 
 
+def _fit_per_person_map(model: BetaModel, g: torch.Generator, *, num_draws: int,
+                        progress) -> _Posterior:
+    """Per-person β on the exact depth-0 likelihood: the population (m, log s) at the mode
+    of its marginal posterior with the people integrated out (adaptive Gauss–Hermite),
+    each person's β at her conditional mode given it; draws from the Laplace
+    approximation of (m, log s) and each person's Gaussian given it
+    (:mod:`.hierarchical`, where the module docstring says why not the joint mode)."""
+    from .hierarchical import fit_population
+
+    fit = fit_population(model, progress=progress)
+    notes: list[str] = []
+    dtype = model.game.dtype
+    v = fit.v.double()
+    cov = fit.cov
+    if cov is None:
+        notes.append("the marginal posterior of the population (m, log s) is not concave at "
+                     "its mode; its interval falls back to the prior's spread")
+        cov = torch.diag(torch.tensor([model.prior_scale ** 2, 1.0], dtype=torch.float64))
+    if not fit.converged:
+        notes.append("Newton's method on the population (m, log s) did not converge")
+    ms = _mvn_draws(v, cov, num_draws, g)  # [draw, 2]: m, log s
+    s = ms[:, 1].exp()
+    mean, sd = fit.person_posterior(ms[:, 0], s)
+    b = mean + sd * torch.randn(mean.shape, generator=g, dtype=torch.float64)
+    draws_u = torch.cat([ms, (b - ms[:, :1]) / s[:, None]], 1)  # (m, log s, z)
+    s_hat = math.exp(float(v[1]))
+    v_hat = torch.cat([v, (fit.b.double() - v[0]) / s_hat]).to(dtype)
+    point_trace = fit.b.exp()[model.person_index].to(dtype)
+    diag = {"per_person_fit": "empirical Bayes: (m, log s) at the mode of their marginal "
+                              "posterior, the people integrated out by adaptive "
+                              "Gauss-Hermite quadrature",
+            "laplace_sd": cov.diagonal().sqrt().tolist(), "population_newton_steps": fit.steps,
+            "log_beta_scale": s_hat}
+    # θ̂ at the point estimate; no importance-sampling ESS: with 2 + P latents it is not
+    # informative from a few dozen draws (and would cost 2 likelihoods per draw)
+    with torch.no_grad():
+        theta_post = model.theta_posterior(model.log_lik_table(point_trace))
+    _, mean_b, lo, hi = _interval_normal(float(v[0]), math.sqrt(float(cov[0, 0])))
+    return _Posterior(point=math.exp(float(v[0])), mean=mean_b, lo=lo, hi=hi,
+                      draws_u=draws_u, theta_post=theta_post, point_trace=point_trace,
+                      v_point=v_hat, diag=diag, notes=notes)
+
+
 def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, progress,
                     max_evals: int = 20) -> _Posterior:
     """MAP of one β shared by the human and the robot's model of her (β_R = β), through
     the tracker, and its Laplace interval.
 
     With the tracker's random numbers held fixed (``model.settings.seed``, common random
-    numbers, as for NUTS) the AutoDelta objective F(u) = log p(u, data) − u (the log
-    density of β at β = eᵘ) is a deterministic, smooth function of u = log β, and its
-    derivative F′(u) comes from one backward pass through the planner and the tracker.
+    numbers, as for NUTS and the grid) the AutoDelta objective F(u) = log p(u, data) − u
+    (the log density of β at β = eᵘ) is a deterministic function of u = log β, smooth
+    but for small jumps where a resampling ancestor flips (≈ 0.1 nats, F′ by ≈ 1–3, on
+    ChefWorld 4 × 3 with 10 × 200 steps: the mode is defined to ≈ 5 % of the posterior
+    sd, the precision the search stops at), and its derivative F′(u) comes from one
+    backward pass through the planner and the tracker.
     The mode is the root of F′, found by safeguarded Newton–secant steps
     (:func:`_maximise_1d`: each step takes one gradient; the curvature is the secant
     slope of the last two gradients) from the mode of the cheap model with β_R fixed at
     the traces' recorded value (:func:`_shared_start`). The Laplace approximation is
-    N(û, (−F″(û))⁻¹), F″ by central differences of gradients (two more passes).
-    ~6 tracker passes instead of an optimiser's hundreds."""
+    N(û, (−F″(û))⁻¹) centred at the AutoDelta mode (as for the per-person shared-β
+    MAP), F″ by central differences of gradients over ± half a posterior sd (two more
+    passes). On ChefWorld 4 × 3, 10 traces × 200 steps: 3–5 passes through the tracker
+    instead of an optimiser's hundred."""
     seed = model.settings.seed
     dtype = model.game.dtype
 
@@ -746,15 +839,16 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
     # central differences over ± half the sd (at least 0.02): wider than the jumps of F′
     h = min(max(0.5 / math.sqrt(-info["curvature"]), 0.02), 0.5)
     H = _hessian(lambda x: _log_joint(model, x, seed=seed), v_hat, h=h)
-    cov = None
+    if progress is not None:  # done: the search's gradients and the curvature's two
+        progress(len(losses) + 2, len(losses) + 2, losses[-1] if losses else None)
     if bool(torch.isfinite(H).all()) and float(H[0, 0]) < 0:
         cov = torch.linalg.inv(-H.double())
     else:
         notes.append("the log posterior is not concave at the mode; the interval falls "
                      "back to the prior's spread")
         cov = torch.eye(1, dtype=torch.float64) * model.prior_scale ** 2
-    draws_u = _mvn_draws(v_hat.double(), cov, num_draws, g)
     sd = math.sqrt(float(cov[0, 0]))
+    draws_u = u_hat + sd * torch.randn(num_draws, 1, generator=g, dtype=torch.float64)
     _, mean, lo, hi = _interval_normal(u_hat, sd)
     point_trace = model.beta_per_trace(_unpack(model, v_hat))
     with torch.no_grad():
