@@ -289,8 +289,10 @@ class ExactLikelihood:
             value = torch.logsumexp(joint, -1)
         d1 = (w * t1).sum(-1)
         d2 = (w * (t2 + t1 * t1)).sum(-1) - d1 * d1
-        b = torch.as_tensor(beta, dtype=self.dtype).expand(n)
-        return value, b * d1, b * d1 + b * b * d2
+        b = torch.as_tensor(beta, dtype=self.dtype, device=d1.device).expand(n)
+        back = beta.device if isinstance(beta, torch.Tensor) else torch.device("cpu")
+        # on β's device (the CPU of the per-person fit), wherever the likelihood ran
+        return tuple(x.to(back) for x in (value, b * d1, b * d1 + b * b * d2))
 
     def log_marginal(self, table: torch.Tensor, theta: torch.Tensor | None = None
                      ) -> torch.Tensor:

@@ -98,7 +98,9 @@ class PersonLikelihood:
     def __call__(self, b: torch.Tensor) -> torch.Tensor:
         """ℓ_p(b_p) = Σ_{traces of p} log p(D_i | β = e^{b_p}) (θ̂ summed out), float64
         ``[person]``; ``b`` ``[person]`` (in the autograd graph of ``b``)."""
-        per_trace = self._per_trace(b.to(self.dtype).exp()[self.person_index]).double()
+        # the likelihood on the traces' device, the people's sums on the CPU
+        per_trace = self._per_trace(b.to(self.dtype).exp()[self.person_index]).to(
+            "cpu", torch.float64)
         out = torch.zeros(self.num_persons, dtype=torch.float64)
         return out.index_add(0, self.person_index, per_trace)
 
