@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 import torch
@@ -72,6 +72,19 @@ class InteractionResult:
     policy: torch.Tensor
     seeds: tuple[int, ...] | None = None
 
+    def to(self, device: torch.device | str) -> InteractionResult:
+        """The same record with every tensor on ``device`` (``self`` when already there)."""
+        moved = {f.name: getattr(self, f.name).to(device) for f in fields(self)
+                 if isinstance(getattr(self, f.name), torch.Tensor)}
+        if all(moved[k] is getattr(self, k) for k in moved):
+            return self
+        return replace(self, **moved)
+
+    def cpu(self) -> InteractionResult:
+        """The record on the CPU, for writing files and plots (fields of a run come back
+        on the game's device)."""
+        return self.to("cpu")
+
     @property
     def belief_true(self) -> torch.Tensor:
         """b_R(θ̂) after each step's update, ``[batch, time]``."""
@@ -89,6 +102,13 @@ def make_generators(seeds: int | Sequence[int]) -> tuple[list[torch.Generator], 
     if not seeds:
         raise ValueError("need at least one seed")
     return [torch.Generator().manual_seed(s) for s in seeds], seeds
+
+
+def _first_draws(probs: torch.Tensor, generators) -> torch.Tensor:
+    """One index per episode drawn from ``probs [n]`` with its generator, ``[batch]``
+    (on the generators' device, so the same seeds draw the same indices on any device)."""
+    return torch.stack([torch.multinomial(probs.to(g.device), 1, generator=g)[0]
+                        for g in generators])
 
 
 def final_policy(robot: BayesianRobot, belief: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -109,9 +129,9 @@ def final_policy(robot: BayesianRobot, belief: torch.Tensor) -> tuple[torch.Tens
     # states so that the planner's [state, batch, AH, AR, Θ] tensors stay bounded in size
     per_state = E * game.reward[0].numel()
     chunk = max(1, min(S, _POLICY_CHUNK // max(1, per_state)))
-    policy = torch.empty(E, S, dtype=torch.long)
+    policy = torch.empty(E, S, dtype=torch.long, device=belief.device)
     for lo in range(0, S, chunk):
-        states = torch.arange(lo, min(S, lo + chunk))
+        states = torch.arange(lo, min(S, lo + chunk), device=belief.device)
         n = states.shape[0]
         beliefs = belief.unsqueeze(0).expand(n, E, -1)
         if type(robot).plan_grouped is BayesianRobot.plan_grouped:
@@ -169,17 +189,19 @@ def interaction_step(
     a_r = first_argmax(plan_r.util)  # 1. Eq. 4
     if human_knows_belief:
         b_h = belief_r
-        ess = torch.full(state.shape, float("nan"), dtype=game.dtype)
+        ess = torch.full(state.shape, float("nan"), dtype=game.dtype, device=game.device)
     else:
         b_h = tracker.observe(state, a_r)  # 2. Eqs. 10–15
         ess = tracker.ess
     log_pi_h = human.log_policy(state, b_h, a_r, theta)  # 3. Eq. 1
-    a_h = sample_categorical(log_pi_h, episode_uniforms(generators, log_pi_h.dtype))
+    u_h = episode_uniforms(generators, log_pi_h.dtype, device=game.device)
+    a_h = sample_categorical(log_pi_h, u_h)
     r = game.reward[state, a_h, a_r, theta]  # 4. (zero at terminal states)
     if robot.planner.has_terminal:
         r = r.masked_fill(game.terminal[state], 0.0)
     # a deterministic game needs no draw for its transition
-    u = None if game.is_deterministic else episode_uniforms(generators, game.dtype)
+    u = (None if game.is_deterministic
+         else episode_uniforms(generators, game.dtype, device=game.device))
     nxt = game.step(state, a_h, a_r, u)
     b_next = robot.update(belief_r, state, a_r, a_h, plan=plan_r)  # 5. Eq. 6
     if tracker is not None and not human_knows_belief:
@@ -239,16 +261,17 @@ def run_interaction(
         raise ValueError("tracker=None is only allowed with human_knows_belief=True")
     game = robot.game
     gens, seeds = make_generators(seeds)
-    E, TH, dtype = len(gens), game.num_thetas, game.dtype
-    if theta is None:
-        theta = torch.stack([torch.multinomial(game.prior, 1, generator=g)[0] for g in gens])
-    theta = torch.as_tensor(theta, dtype=torch.long).reshape(-1).expand(E).clone()
+    E, TH, dtype, dev = len(gens), game.num_thetas, game.dtype, game.device
+    if theta is None:  # drawn on the generators' device (the CPU), as every draw
+        theta = _first_draws(game.prior, gens)
+    theta = torch.as_tensor(theta, dtype=torch.long, device=dev).reshape(-1).expand(E).clone()
     if ((theta < 0) | (theta >= TH)).any():
         raise ValueError(f"theta must lie in [0, {TH}), got {theta.tolist()}")
-    state = torch.stack([torch.multinomial(game.initial, 1, generator=g)[0] for g in gens])
+    state = _first_draws(game.initial, gens).to(dev)
     if initial_belief is None and getattr(tracker, "human_guess", None) == "random":
-        initial_belief = torch.full((TH,), 1.0 / TH, dtype=dtype)  # Fig. 4: R uniform
-    b_r = game.prior if initial_belief is None else torch.as_tensor(initial_belief, dtype=dtype)
+        initial_belief = torch.full((TH,), 1.0 / TH, dtype=dtype, device=dev)  # Fig. 4
+    b_r = (game.prior if initial_belief is None
+           else torch.as_tensor(initial_belief, dtype=dtype, device=dev))
     if b_r.shape[-1] != TH:
         raise ValueError(
             f"initial_belief must have {TH} entries over theta, got shape {tuple(b_r.shape)}"
@@ -271,11 +294,12 @@ def run_interaction(
     if tracker is not None:
         tracker.reset(gens, initial_guess=human_initial_guess)
 
-    rec = {k: torch.zeros(E, steps, dtype=torch.long) for k in ("state", "action_r", "action_h")}
-    rewards = torch.zeros(E, steps, dtype=dtype)
-    beliefs_r = torch.zeros(E, steps + 1, TH, dtype=dtype)
-    beliefs_h = torch.zeros(E, steps, TH, dtype=dtype)
-    ess = torch.zeros(E, steps, dtype=dtype)
+    rec = {k: torch.zeros(E, steps, dtype=torch.long, device=dev)
+           for k in ("state", "action_r", "action_h")}
+    rewards = torch.zeros(E, steps, dtype=dtype, device=dev)
+    beliefs_r = torch.zeros(E, steps + 1, TH, dtype=dtype, device=dev)
+    beliefs_h = torch.zeros(E, steps, TH, dtype=dtype, device=dev)
+    ess = torch.zeros(E, steps, dtype=dtype, device=dev)
     for t in range(steps):
         beliefs_r[:, t] = b_r
         rec["state"][:, t] = state

@@ -166,7 +166,7 @@ def _first_argmax_outer(x: torch.Tensor) -> torch.Tensor:
     if n > 255:
         return first_argmax(x.transpose(-1, -2))
     # the lowest index among the (near-)maxima wins: score n − a for index a, take the max
-    score = torch.arange(n, 0, -1, dtype=torch.uint8).unsqueeze(-1)  # [n, 1]
+    score = torch.arange(n, 0, -1, dtype=torch.uint8, device=x.device).unsqueeze(-1)  # [n, 1]
     return n - (ok.view(torch.uint8) * score).amax(-2).long()
 
 
@@ -215,7 +215,8 @@ class BeliefSpacePlanner:
         self.depth = depth
         self.robot_model = robot_model
         self.soft_rationality = float(soft_rationality)
-        self.qstar = value_iteration(game) if qstar is None else qstar.to(game.dtype)
+        self.qstar = (value_iteration(game) if qstar is None
+                      else qstar.to(device=game.device, dtype=game.dtype))
         if self.qstar.shape != game.reward.shape:
             raise PlanningError(
                 f"qstar must have shape {tuple(game.reward.shape)} "
@@ -553,10 +554,11 @@ class BeliefSpacePlanner:
         grad = torch.is_grad_enabled() and (
             belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad)
             or (tables is not None and tables[0].requires_grad))
-        q = torch.empty(G, AH, AR, TH, N, dtype=dtype)
+        dev = belief.device
+        q = torch.empty(G, AH, AR, TH, N, dtype=dtype, device=dev)
         log_pi = torch.empty_like(q)
-        w = torch.empty(G, AR, TH, N, dtype=dtype)
-        util = torch.empty(G, AR, N, dtype=dtype)
+        w = torch.empty(G, AR, TH, N, dtype=dtype, device=dev)
+        util = torch.empty(G, AR, N, dtype=dtype, device=dev)
         step = G if grad else max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
         parts = []
         for lo in range(0, G, step):
@@ -591,8 +593,8 @@ class BeliefSpacePlanner:
             contraction over a' and of Eqs. 3 and 1 is computed (Θ times less of that work);
             otherwise it evaluates every θ and gathers.
         """
-        state = torch.as_tensor(state, dtype=torch.long)
-        theta = torch.as_tensor(theta, dtype=torch.long)
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
+        theta = torch.as_tensor(theta, dtype=torch.long, device=self.game.device)
         const = isinstance(beta, (int, float)) or (
             isinstance(beta, torch.Tensor) and beta.dim() == 0 and not beta.requires_grad)
         if self.depth != 1 or not const or state.dim() != 1:
@@ -605,7 +607,7 @@ class BeliefSpacePlanner:
         G, N = belief.shape[:2]
         AH, AR, K = game.next_state.shape[1:]
         L = AH * AR * K * AR
-        out = torch.empty(G, AR, N, dtype=belief.dtype)
+        out = torch.empty(G, AR, N, dtype=belief.dtype, device=belief.device)
         step = max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
         for lo in range(0, G, step):
             s_c = state[lo:lo + step]
@@ -783,8 +785,9 @@ class BeliefSpacePlanner:
             evaluates every a_R and gathers.
         """
         d = self.depth if depth is None else depth
-        state = torch.as_tensor(state, dtype=torch.long)
-        action_r = torch.as_tensor(action_r, dtype=torch.long)
+        dev = self.game.device
+        state = torch.as_tensor(state, dtype=torch.long, device=dev)
+        action_r = torch.as_tensor(action_r, dtype=torch.long, device=dev)
         if d == 1 and self.robot_model == "soft" and _is_scalar(beta):
             if isinstance(beta, torch.Tensor):
                 beta = beta.to(belief.dtype)
@@ -845,7 +848,7 @@ class BeliefSpacePlanner:
             :class:`BeliefQ` with ``q``/``log_pi_h`` ``[*batch, action_h, action_r, theta]``,
             ``w`` ``[*batch, action_r, theta]`` and ``util`` ``[*batch, action_r]``.
         """
-        state = torch.as_tensor(state, dtype=torch.long)
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
         if belief.shape[:-1] != state.shape or belief.shape[-1] != self.game.num_thetas:
             raise PlanningError(
                 f"belief must have shape [*batch, theta] = {tuple(state.shape)} + "
@@ -874,7 +877,7 @@ class BeliefSpacePlanner:
             ``w`` ``[*group, N, action_r, theta]``, ``util`` ``[*group, N, action_r]``.
         """
         d = self.depth if depth is None else depth
-        state = torch.as_tensor(state, dtype=torch.long)
+        state = torch.as_tensor(state, dtype=torch.long, device=self.game.device)
         if (belief.dim() != state.dim() + 2 or belief.shape[:-2] != state.shape
                 or belief.shape[-1] != self.game.num_thetas):
             raise PlanningError(
