@@ -150,7 +150,7 @@ def error_table(rows) -> str:
     """Per variant: bias of the posterior mean of β (± s.e.), its sd over repetitions, the
     mean posterior sd of log β, the mean absolute relative error and the coverage."""
     out = ["| fit | reps | bias of the posterior mean (± s.e.) | sd over reps | posterior sd "
-           "of log β (mean) | mean abs. rel. error | 90 % interval covers β |",
+           "of log β (mean, of the draws) | mean abs. rel. error | 90 % interval covers β |",
            "|---|---|---|---|---|---|---|"]
     for name, *_ in ERROR_VARIANTS:
         rs = [r for r in rows if r["variant"] == name]

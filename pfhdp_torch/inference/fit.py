@@ -458,7 +458,7 @@ def _grid_eval(model: BetaModel, u: torch.Tensor, progress, *, done: int, total:
     for i, ui in enumerate(u.tolist()):
         beta = math.exp(ui)
         # a shared β re-runs the tracker at every point, with the same random numbers
-        # (the smooth density NUTS and MAP use, not fresh noise per point)
+        # (the deterministic density NUTS and MAP use, not fresh noise per point)
         tab = model.log_lik_table(beta if not model.share_beta else
                                   torch.tensor(beta, dtype=model.game.dtype),
                                   seed=model.settings.seed if model.share_beta else None)
