@@ -11,7 +11,8 @@ the traces are split over three JSON Lines files. Measured, each in a fresh proc
 1. the numpy reference: reads the same files, rebuilds each maze's move table from its
    layout, solves Q* by value iteration and maximises Σ log softmax(β Q*) over β by
    Newton's method (this file's ``--numpy-mle`` mode);
-2. ``pfhdp fit-beta FILES --models DIR --method map`` (one β);
+2. ``python -c "import torch"`` (the floor of any torch program), then
+   ``pfhdp fit-beta FILES --models DIR --method map`` (one β; no ``--plot``);
 3. the same with ``--per-person`` (one β per person, hierarchical prior);
 4. a ≈ 50 MB trace file of the same mazes (``--big-mb``) through ``pfhdp fit-beta``.
 
@@ -220,6 +221,8 @@ def main(argv=None) -> int:
     pfhdp = [str(script)] if script.exists() else [sys.executable, "-m", "pfhdp_torch.cli"]
     runs = {
         "numpy_mle": [sys.executable, __file__, "--numpy-mle", data["models"], *data["traces"]],
+        # the floor of any torch program: the interpreter starting and importing torch
+        "import_torch": [sys.executable, "-c", "import torch"],
         "fit_map": [*pfhdp, "fit-beta", *data["traces"], "--models", data["models"],
                     "--method", "map", "--out", str(work / "fit-map"), "--no-progress"],
         "fit_map_per_person": [*pfhdp, "fit-beta", *data["traces"], "--models",
@@ -235,6 +238,9 @@ def main(argv=None) -> int:
             walls.append(w)
             rss = max(rss, r)
         results[key] = {"wall_s": min(walls), "walls_s": walls, "peak_mb": rss}
+        if key == "import_torch":
+            print(f"{key:20s} wall {min(walls):6.2f} s  peak {rss:7.0f} MB")
+            continue
         if key == "numpy_mle":
             results[key]["beta"] = json.loads(out)["beta"]
         else:
@@ -244,10 +250,12 @@ def main(argv=None) -> int:
               f"{results[key]['beta']:.5f}")
     ref = results["numpy_mle"]["wall_s"]
     results["ratio_map_to_numpy"] = results["fit_map"]["wall_s"] / ref
+    results["ratio_torch_import_to_numpy"] = results["import_torch"]["wall_s"] / ref
     results["ratio_per_person_to_shared"] = (results["fit_map_per_person"]["wall_s"]
                                              / results["fit_map"]["wall_s"])
     print(f"fit-beta map / numpy MLE wall time: {results['ratio_map_to_numpy']:.2f} "
-          "(target ≤ 2)")
+          f"(target ≤ 2; importing torch alone: "
+          f"{results['ratio_torch_import_to_numpy']:.2f})")
     print(f"per-person / shared fit wall time: {results['ratio_per_person_to_shared']:.2f} "
           "(target ≤ 3)")
     if args.big_mb > 0:
