@@ -5,7 +5,8 @@ B = |A_H| · |A_R| · K joint actions and successors per state, one evaluation a
 d ≥ 1 of one belief holds about B^d · (|A_R| + |Θ|) numbers (the robot's next-action
 utilities and the successor values at the deepest level), a few times over. One
 interaction step evaluates E · (N_b + 1) beliefs at the robot's depth (the particles and
-b_R, fused) and E at the human's; the final policy evaluates |S| · E beliefs; the per-step
+b_R, fused) and E at the human's; the final policy evaluates |S| · E beliefs (in chunks of
+states: memory holds one chunk at a time); the per-step
 metric rows of ``pfhdp simulate`` take about 1 kB each (E · T rows).
 
 The estimates are deliberately simple and conservative (measured on ChefWorld and
@@ -91,6 +92,14 @@ def _per_belief(game, depth: int) -> float:
     return float(AH * AR * K) ** depth * (AR + TH) * _COPIES
 
 
+def _policy_chunk_states(game, episodes: int) -> int:
+    """States per chunk of the final policy (the rule of ``interaction.final_policy``)."""
+    from .interaction import _POLICY_CHUNK
+
+    per_state = episodes * game.reward[0].numel()
+    return max(1, _POLICY_CHUNK // max(1, per_state))
+
+
 def _itemsize(game) -> int:
     return game.reward.element_size()
 
@@ -119,9 +128,12 @@ def estimate_interaction(game, *, depth_h: int, depth_r: int, num_particles: int
     robot = E * (N + 1) * _per_belief(game, depth_r)
     human = E * _per_belief(game, depth_h)
     policy = S * E * _per_belief(game, depth_r)
+    # the final policy plans the states in chunks (interaction.final_policy): memory
+    # holds one chunk of states at a time, the time covers all of them
+    policy_held = min(S, _policy_chunk_states(game, E)) * E * _per_belief(game, depth_r)
     d = max(depth_h, depth_r)
     est.add_memory(f"{name['depth']} = {d} with {name['num_particles']} = {N} and "
-                   f"{name['seeds']} = {E}", max(robot + human, policy) * size)
+                   f"{name['seeds']} = {E}", max(robot + human, policy_held) * size)
     TH = game.num_thetas
     est.add_memory(f"{name['seeds']} = {E} × {name['steps']} = {steps} (records)",
                    E * (steps + 1) * (2 * TH + 8) * 8.0)

@@ -533,6 +533,21 @@ def test_resource_estimates_scale_with_their_settings():
     assert fit.memory == pytest.approx(200 * grid.memory)  # the graph keeps every step
 
 
+def test_final_policy_memory_is_one_chunk_of_states_but_its_time_all_of_them():
+    """The final policy plans the states in chunks (interaction.final_policy): at
+    GridWorld 9 × 9 with 1000 seeds all states at once would be ≈ 70 GB, one chunk ≈ 1 GB
+    (a run measured 1.7 GiB peak); the time still counts the work of every state."""
+    from pfhdp_torch.resources import _RATE, _per_belief, estimate_interaction
+
+    game = load_model("gridworld-9x9-f5").build_game()
+    S, E = game.num_states, 1000
+    est = estimate_interaction(game, depth_h=1, depth_r=1, num_particles=100, episodes=E,
+                               steps=20, rows=False)
+    policy_numbers = S * E * _per_belief(game, 1)
+    assert policy_numbers * game.reward.element_size() > 50e9 and est.memory < 4e9
+    assert est.seconds >= policy_numbers / _RATE
+
+
 def test_resample_move_counts_in_the_time_estimate():
     from pfhdp_torch.resources import tracker_factor
 
