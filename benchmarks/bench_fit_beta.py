@@ -166,12 +166,17 @@ def error_table(rows) -> str:
     return "\n".join(out)
 
 
+def _by_method_and_beta(rows):
+    """``(method, β, rows of that method and β)``, sorted by method then β."""
+    for method, beta in sorted({(r["method"], r["beta"]) for r in rows}):
+        yield method, beta, [r for r in rows if r["method"] == method and r["beta"] == beta]
+
+
 def table(rows) -> str:
     out = ["| method | β | mean rel. error of the posterior mean (max) | rel. error of the "
            "point estimate | 90 % interval covers β | θ̂ MAP correct | fit time (s) |",
            "|---|---|---|---|---|---|---|"]
-    for method, beta in sorted({(r["method"], r["beta"]) for r in rows}):
-        rs = [r for r in rows if r["method"] == method and r["beta"] == beta]
+    for method, beta, rs in _by_method_and_beta(rows):
         n = len(rs)
         out.append(
             f"| {method} | {beta:g} | {sum(r['rel_error_mean'] for r in rs) / n:.1%} "
@@ -192,8 +197,7 @@ def decomposition(rows) -> str:
     out = ["| method | β | reps | bias of the posterior mean (± s.e.) | sd over reps | "
            "posterior sd of log β (mean) | mean abs. rel. error |",
            "|---|---|---|---|---|---|---|"]
-    for method, beta in sorted({(r["method"], r["beta"]) for r in rows}):
-        rs = [r for r in rows if r["method"] == method and r["beta"] == beta]
+    for method, beta, rs in _by_method_and_beta(rows):
         n = len(rs)
         err = torch.tensor([(r["mean"] - beta) / beta for r in rs], dtype=torch.float64)
         spread = float(err.std()) if n > 1 else float("nan")
