@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from ._numerics import constant_exp, tie_tolerance
-from .planning import BeliefQ, BeliefSpacePlanner, bayes_update, first_argmax
+from .planning import ActionPlan, BeliefQ, BeliefSpacePlanner, bayes_update, first_argmax
 
 __all__ = ["BayesianRobot", "gather_action_r"]
 
@@ -98,6 +98,35 @@ class BayesianRobot(nn.Module):
         → :class:`BeliefQ` with a ``[*group, N]`` batch."""
         return self.planner.evaluate_grouped(state, belief, self._beta_arg(beta_r))
 
+    def plan_at_action(self, state: torch.Tensor, belief: torch.Tensor,
+                       action_r: torch.Tensor | None = None, *, act_on: int | None = None,
+                       beta_r=None) -> ActionPlan:
+        """The utility of N beliefs per state and the modelled human's log-likelihood at
+        one robot action per group: what weighing on a_R and updating on a_H need.
+
+        Args:
+            state: ``[G]``; belief: ``[G, N, theta]``.
+            action_r: a_R per group ``[G]``; or ``None`` and ``act_on`` = n: a_R is this
+                robot's own action (Eq. 4) at belief n of its group.
+        Returns:
+            :class:`~pfhdp_torch.planning.ActionPlan` with ``util [G, N, AR]``,
+            ``log_pi_h [G, N, AH, theta]`` = :meth:`human_log_lik` at that a_R, and
+            ``action_r [G]``. The same numbers as :meth:`plan_grouped` followed by
+            :meth:`act` and :meth:`human_log_lik`; for the Boltzmann human model of this
+            class the planner skips writing out Q and π_H at the other robot actions.
+        """
+        if self.human_model == "boltzmann" and type(self).plan_grouped is BayesianRobot.plan_grouped:
+            return self.planner.evaluate_at_action(state, belief, self._beta_arg(beta_r),
+                                                   action_r, act_on=act_on)
+        plan = self.plan_grouped(state, belief, beta_r=beta_r)
+        if action_r is None:
+            if act_on is None:
+                raise ValueError("plan_at_action needs action_r or act_on")
+            action_r = first_argmax(plan.util[:, act_on])
+        action_r = torch.as_tensor(action_r, dtype=torch.long, device=plan.util.device)
+        ll = self.human_log_lik(plan, action_r.expand(plan.util.shape[0])[:, None])
+        return ActionPlan(plan.util, ll, action_r)
+
     def act(self, state, belief, plan: BeliefQ | None = None) -> torch.Tensor:
         """a_R = argmax Eq. 4 utility (ties → lowest index), ``[*batch]``."""
         plan = self.plan(state, belief) if plan is None else plan
@@ -112,11 +141,17 @@ class BayesianRobot(nn.Module):
         """log π_model(a_H | s, b, a_R, θ) for every a_H at the observed a_R.
 
         Args:
-            plan: :class:`BeliefQ` at ``[*batch]``.
+            plan: :class:`BeliefQ` at ``[*batch]``, or an
+                :class:`~pfhdp_torch.planning.ActionPlan` made at ``action_r``.
             action_r: ``[*batch]`` long (broadcastable).
         Returns:
             ``[*batch, action_h, theta]``.
         """
+        if isinstance(plan, ActionPlan):  # already at one a_R per element
+            a = torch.as_tensor(action_r, device=plan.action_r.device)
+            if not torch.equal(a.reshape(a.shape[:1]).expand_as(plan.action_r), plan.action_r):
+                raise ValueError("human_log_lik: the ActionPlan was made at other robot actions")
+            return plan.log_pi_h
         lp = plan.log_pi_h if self.human_model == "boltzmann" else _rational_log_pi(plan.q)
         return gather_action_r(lp, action_r)
 

@@ -48,7 +48,7 @@ from pyro.poutine.util import prune_subsample_sites
 
 from ._numerics import episode_uniforms, flush_denormal
 from .errors import TrackerFailed
-from .planning import BeliefQ
+from .planning import ActionPlan, BeliefQ
 from .robot import BayesianRobot
 
 __all__ = [
@@ -388,14 +388,18 @@ class TrackerModel:
 
         Args:
             s: ``[batch]``; b: particles ``[particle, batch, theta]``; a_r: ``[batch]``.
-            plan: the robot's :class:`BeliefQ` at (s, b) with batch ``[batch, particle]``
-                when already computed.
+            plan: the robot's :class:`BeliefQ`, or its
+                :class:`~pfhdp_torch.planning.ActionPlan` at a_r, at (s, b) with batch
+                ``[batch, particle]`` when already computed.
         Returns:
             ``(Categorical with batch shape [particle, batch], [particle, batch, AH, theta])``.
         """
+        if isinstance(plan, ActionPlan) and not torch.equal(plan.action_r, a_r):
+            plan = None  # planned at other robot actions: plan again
         if plan is None:
             # all particles of an episode share s⁽ᵗ⁾: grouped evaluation [batch, particle, ...]
-            plan = self.robot.plan_grouped(s, b.transpose(0, 1), beta_r=self.beta_r)
+            # at a_R⁽ᵗ⁾ only (what the weight and the next prediction need)
+            plan = self.robot.plan_at_action(s, b.transpose(0, 1), a_r, beta_r=self.beta_r)
         # softmax(λ_R · util): Categorical normalises the logits itself
         logits = (self.robot.soft_rationality * plan.util).transpose(0, 1)  # [particle, batch, AR]
         ll = self.robot.human_log_lik(plan, a_r[:, None])  # [batch, particle, AH, Θ]
@@ -932,7 +936,7 @@ class BeliefTracker:
         return self.estimate()
 
     def predict_with(self, state: torch.Tensor, belief_r: torch.Tensor,
-                     robot: BayesianRobot) -> BeliefQ | None:
+                     robot: BayesianRobot) -> ActionPlan | None:
         """Predict the particles for step t now (Eq. 10) and plan them in one grouped call
         together with the acting robot's own belief; the next :meth:`observe` weighs them.
 
@@ -942,7 +946,9 @@ class BeliefTracker:
         Args:
             state: s⁽ᵗ⁾ ``[batch]``; belief_r: b_R⁽ᵗ⁾ ``[batch, theta]``.
         Returns:
-            the robot's :class:`BeliefQ` at (s⁽ᵗ⁾, b_R⁽ᵗ⁾), batch ``[batch]``.
+            the robot's :class:`~pfhdp_torch.planning.ActionPlan` at (s⁽ᵗ⁾, b_R⁽ᵗ⁾), batch
+            ``[batch]``: its utility, its own action a_R⁽ᵗ⁾ (Eq. 4) and the modelled human's
+            log-likelihood there (Eq. 6).
         """
         if self.backend != "fused" or robot is not self.robot:
             return None
@@ -951,10 +957,12 @@ class BeliefTracker:
         with flush_denormal():
             b = self.model.predict(f.state, self._ctx, self._prev_a_h, lambda d: d())
             beliefs = torch.cat([b.transpose(0, 1), belief_r.unsqueeze(1)], dim=1)
-            plan = robot.plan_grouped(state, beliefs)  # [batch, particle + 1, ...]
+            # [batch, particle + 1, ...] at the robot's own action at b_R (the last belief)
+            plan = robot.plan_at_action(state, beliefs, act_on=n)
         self._prev_a_h = None
-        self._predicted = (state, b, BeliefQ(*(x[:, :n] for x in plan)))
-        return BeliefQ(*(x[:, n] for x in plan))
+        self._predicted = (state, b, ActionPlan(plan.util[:, :n], plan.log_pi_h[:, :n],
+                                                plan.action_r))
+        return ActionPlan(plan.util[:, n], plan.log_pi_h[:, n], plan.action_r)
 
     def record_human_action(self, action_h: torch.Tensor) -> None:
         """Remember a_H⁽ᵗ⁾ ``[batch]``: the next :meth:`observe` predicts with it (Eq. 10)."""

@@ -309,7 +309,7 @@ def test_wide_grouped_path_matches_naive_and_one_belief_at_a_time(name, depth, r
     planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model,
                                  soft_rationality=LAMBDA_R)
     if chunk is not None:
-        planner._WIDE_CHUNK = chunk
+        planner._WIDE_CHUNK = planner._FUSED_CHUNK = chunk
     rng = np.random.default_rng(300 + depth)
     G, N, TH_ = game.num_states, 12, game.num_thetas
     state = torch.arange(G)
@@ -342,6 +342,56 @@ def test_wide_grouped_path_matches_naive_and_one_belief_at_a_time(name, depth, r
     down = planner.evaluate_grouped(state, belief, 1.3 - eps).util.sum()
     np.testing.assert_allclose(float(g_auto), float((up - down) / (2 * eps)), rtol=1e-5,
                                atol=1e-8)
+
+
+@pytest.mark.parametrize("chunk", [None, 1])
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
+@pytest.mark.parametrize("depth", [1, 2])
+@pytest.mark.parametrize("name", ["stochastic", "terminal"])
+def test_evaluate_at_action_is_log_pi_at_the_chosen_robot_action(name, depth, robot_model,
+                                                                  chunk):
+    # util and log π_H at one a_R per group (given, or the argmax at one belief of the
+    # group) against the naive recursion; the fused path (depth 1, soft, no autograd) never
+    # writes log π_H out, the others gather it. Every state is a group, so groups with
+    # different a_R share a chunk.
+    game, ngame = _game_pair(name)
+    planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
+    if chunk is not None:
+        planner._WIDE_CHUNK = planner._FUSED_CHUNK = chunk
+    rng = np.random.default_rng(500 + depth)
+    G, N, TH_ = game.num_states, 12, game.num_thetas
+    AR = game.num_actions_r
+    state = torch.arange(G)
+    belief = torch.as_tensor(np.stack([_random_beliefs(rng, N, TH_) for _ in range(G)]))
+    naive = _naive_for(planner, ngame, 1.3)
+    refs = [[_naive_tables(naive, depth, g, tuple(belief[g, n].tolist())) for n in range(N)]
+            for g in range(G)]
+    given = torch.as_tensor(rng.integers(0, AR, G))
+    for action_r, act_on in ((given, None), (None, N - 1), (None, 3)):
+        out = planner.evaluate_at_action(state, belief, 1.3, action_r, act_on=act_on)
+        assert out.util.shape == (G, N, AR)
+        assert out.log_pi_h.shape == (G, N, game.num_actions_h, TH_)
+        for g in range(G):
+            util_on = None if act_on is None else refs[g][act_on]["util"]
+            a = int(given[g]) if act_on is None else int(np.argmax(util_on))
+            assert int(out.action_r[g]) == a
+            for n in range(N):
+                np.testing.assert_allclose(out.util[g, n].numpy(), refs[g][n]["util"],
+                                           rtol=0, atol=ATOL)
+                np.testing.assert_allclose(out.log_pi_h[g, n].numpy(),
+                                           refs[g][n]["log_pi_h"][:, a], rtol=0, atol=ATOL,
+                                           err_msg=f"g={g} n={n} a_R={a}")
+    # under autograd (the gathering path) the same numbers, with a gradient to β
+    beta = torch.tensor(1.3, dtype=F64, requires_grad=True)
+    got = planner.evaluate_at_action(state, belief, beta, given)
+    ref = planner.evaluate_at_action(state, belief, 1.3, given)
+    torch.testing.assert_close(got.log_pi_h.detach(), ref.log_pi_h, rtol=0, atol=1e-12)
+    assert torch.autograd.grad(got.log_pi_h.sum(), beta)[0].abs() > 0
+    with pytest.raises(PlanningError, match="exactly one"):
+        planner.evaluate_at_action(state, belief, 1.3)
+    with pytest.raises(PlanningError, match="act_on"):
+        planner.evaluate_at_action(state, belief, 1.3, act_on=N)
 
 
 @pytest.mark.parametrize("n", [1, 12])

@@ -44,6 +44,7 @@ from ..game import CIRLGame
 from .value_iteration import value_iteration
 
 __all__ = [
+    "ActionPlan",
     "DEFAULT_ROBOT_MODEL",
     "ROBOT_MODELS",
     "BeliefQ",
@@ -66,6 +67,22 @@ class _LeafTables(NamedTuple):
     pi: torch.Tensor  # π_H⁰, same shape as log_pi
     w_flat: torch.Tensor  # W⁰ as rows [state · action_r, theta]
     m_tables: dict  # Mᵀ of _level_one per column order, built on first use
+
+
+class ActionPlan(NamedTuple):
+    """The planner's outputs at one robot action per group of beliefs
+    (:meth:`BeliefSpacePlanner.evaluate_at_action`).
+
+    Attributes:
+        util: the robot's Eq. 4 utility, ``[G, N, action_r]``.
+        log_pi_h: log π_Hᵈ(a_H | s, b_n, a_R, θ) at the group's a_R, ``[G, N, action_h,
+            theta]``.
+        action_r: that a_R, ``[G]`` long.
+    """
+
+    util: torch.Tensor
+    log_pi_h: torch.Tensor
+    action_r: torch.Tensor
 
 
 class BeliefQ(NamedTuple):
@@ -559,20 +576,23 @@ class BeliefSpacePlanner:
         log_pi = torch.empty_like(q)
         w = torch.empty(G, AR, TH, N, dtype=dtype, device=dev)
         util = torch.empty(G, AR, N, dtype=dtype, device=dev)
-        step = G if grad else max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
-        parts = []
-        for lo in range(0, G, step):
-            hi = min(G, lo + step)
-            s_c = state[lo:hi]
-            if tables is not None:
-                m_c, w_c = _take(tables[0], s_c), _take(tables[1], s_c)
-            else:
-                m_c, w_c = self._wide_tables_at(s_c, beta if const else beta[lo:hi])
-            out = None if grad else (q[lo:hi], log_pi[lo:hi], w[lo:hi], util[lo:hi])
-            parts.append(self._wide_chunk(s_c, belief[lo:hi], beta if const else beta[lo:hi],
-                                          m_c, w_c, soft, out))
-        if grad:
-            q, log_pi, w, util = parts[0]
+        if soft and not grad:
+            self._fused_loop(state, belief, beta, full=(q, log_pi, w, util))
+        else:
+            step = G if grad else max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
+            parts = []
+            for lo in range(0, G, step):
+                hi = min(G, lo + step)
+                s_c = state[lo:hi]
+                b_c = beta if const else beta[lo:hi]
+                if tables is not None:
+                    m_c, w_c = _take(tables[0], s_c), _take(tables[1], s_c)
+                else:
+                    m_c, w_c = self._wide_tables_at(s_c, b_c)
+                out = None if grad else (q[lo:hi], log_pi[lo:hi], w[lo:hi], util[lo:hi])
+                parts.append(self._wide_chunk(s_c, belief[lo:hi], b_c, m_c, w_c, soft, out))
+            if grad:
+                q, log_pi, w, util = parts[0]
         q = q.permute(0, 4, 1, 2, 3).reshape(*gshape, N, AH, AR, TH)
         log_pi = log_pi.permute(0, 4, 1, 2, 3).reshape(*gshape, N, AH, AR, TH)
         w = w.permute(0, 3, 1, 2).reshape(*gshape, N, AR, TH)
@@ -721,6 +741,190 @@ class BeliefSpacePlanner:
         torch.sum(log_pi.exp().mul_(q), 1, out=out[2])
         torch.sum(out[2] * b_t.unsqueeze(1), 2, out=out[3])
         return out
+
+    #: the fused soft path's chunk of groups: elements of its workspace (8 MiB in float32),
+    #: allocated once per evaluation and reused by every chunk (chosen by measurement:
+    #: smaller chunks pay more per-operation overhead, larger ones fall out of cache)
+    _FUSED_CHUNK = 1 << 21
+
+    def _fused_loop(self, state, belief, beta, *, full=None, at=None):
+        """Run :meth:`_fused_chunk` over chunks of groups (no autograd, soft robot model).
+
+        Args:
+            state: ``[G]``; belief: ``[G, N, Θ]``; beta: a constant or ``[G]``.
+            full: (Q¹, log π_H¹ ``[G, AH, AR, Θ, N]``, W¹ ``[G, AR, Θ, N]``, util ``[G, AR,
+                N]``) to write everything into, or ``None``;
+            at: ``(action_r [G] or None, act_on, util [G, AR, N], log_pi_at [G, AH, Θ, N],
+                chosen [G])`` to write only util and log π_H¹ at one a_R per group (given,
+                or the argmax of util at belief ``act_on`` of the group, Eq. 4).
+        """
+        game = self.game
+        G, N, TH = belief.shape
+        AH, AR, K = game.next_state.shape[1:]
+        L = AH * AR * K * AR
+        const = _is_scalar(beta)
+        entry = self._leaf_entry(beta) if const else None
+        tables = self._wide_tables(entry) if const else None
+        aug = self._fused_tables(entry) if const else None
+        # floats of the workspace per belief: U and Z, e, [W⁰ | 1] e, and x, eˣ, Q¹
+        per_belief = L + AH * AR + L + AH * AR * K * (TH + 1) + 3 * AH * AR * TH
+        if K > 1:
+            per_belief += AH * AR * K * TH
+        step = max(1, self._FUSED_CHUNK // (N * per_belief))
+        ws = _FusedWorkspace(min(step, G), N, AH, AR, K, TH, belief.dtype, belief.device,
+                             outputs=full is None)
+        for lo in range(0, G, step):
+            hi = min(G, lo + step)
+            s_c = state[lo:hi]
+            b_c = beta if const else beta[lo:hi]
+            if aug is not None:
+                m_c, w_c = _take(tables[0], s_c), _take(aug, s_c)
+            else:
+                m_c, w_c = self._wide_tables_at(s_c, b_c)
+                w_c = _with_ones_row(w_c)
+            C = hi - lo
+            if full is not None:
+                out = tuple(x[lo:hi] for x in full)
+            else:
+                out = (ws.q[:C], ws.lp[:C], ws.w[:C], at[2][lo:hi])
+            zh = self._fused_chunk(s_c, belief[lo:hi], b_c, m_c, w_c, ws, out,
+                                   normalise=at is None)
+            if at is None:
+                continue
+            action_r, act_on, _, log_pi_at, chosen = at
+            if action_r is None:  # the robot's own action at belief act_on (Eq. 4)
+                a_c = first_argmax(out[3][:, :, act_on])
+            else:
+                a_c = action_r[lo:hi]
+            chosen[lo:hi] = a_c
+            # log π_H¹ = x − log Z_H at the rows (c, a_H, a_R = a_c) of x viewed as
+            # [C·AH·AR, Θ·N] (and the rows (c, a_c) of Z_H as [C·AR, Θ·N])
+            rows = (torch.arange(C * AH, device=a_c.device).view(C, AH) * AR
+                    + a_c.view(C, 1)).view(-1)
+            dst = log_pi_at[lo:hi].view(C, AH, TH * N)
+            torch.index_select(out[1].view(C * AH * AR, TH * N), 0, rows,
+                               out=dst.view(C * AH, TH * N))
+            z_rows = torch.arange(C, device=a_c.device) * AR + a_c
+            dst.sub_(zh.view(C * AR, TH * N).index_select(0, z_rows).log_().unsqueeze(1))
+
+    def evaluate_at_action(self, state: torch.Tensor, belief: torch.Tensor,
+                           beta: float | torch.Tensor, action_r: torch.Tensor | None = None,
+                           *, act_on: int | None = None) -> ActionPlan:
+        """The robot's utility for N beliefs per state and log π_Hᵈ at one robot action per
+        group: what weighing particles on a_R and updating them on a_H need (Eqs. 6, 10, 11).
+
+        Args:
+            state: ``[G]`` long; belief: ``[G, N, Θ]``; beta: as :meth:`evaluate`.
+            action_r: a_R per group ``[G]`` long; or ``None`` and ``act_on`` = n: a_R is the
+                robot's argmax (Eq. 4, ties to the lowest index) at belief n of its group.
+        Returns:
+            :class:`ActionPlan`: ``util [G, N, AR]`` (as ``evaluate_grouped``),
+            ``log_pi_h [G, N, AH, Θ]`` = log π_Hᵈ(a_H | s, b_n, a_R, θ) at the group's a_R,
+            and that ``action_r [G]``. At depth 1 under the soft robot model without
+            autograd, Q and log π_H at the other robot actions are never written out (they
+            stay in one chunk's cache-sized buffers); otherwise it evaluates everything and
+            gathers.
+        """
+        if (action_r is None) == (act_on is None):
+            raise PlanningError("evaluate_at_action needs exactly one of action_r and act_on")
+        dev = self.game.device
+        state = torch.as_tensor(state, dtype=torch.long, device=dev)
+        if (belief.dim() != 3 or state.shape != belief.shape[:1]
+                or belief.shape[-1] != self.game.num_thetas):
+            raise PlanningError(
+                f"belief must have shape [G, N, theta] with G = {tuple(state.shape)} and theta "
+                f"= {self.game.num_thetas}, got {tuple(belief.shape)}")
+        G, N, TH = belief.shape
+        if act_on is not None and not -N <= act_on < N:
+            raise PlanningError(f"act_on must index one of the {N} beliefs, got {act_on}")
+        if action_r is not None:
+            action_r = torch.as_tensor(action_r, dtype=torch.long, device=dev).expand(G)
+        if isinstance(beta, torch.Tensor):
+            beta = beta.to(belief.dtype)
+        grad = torch.is_grad_enabled() and (
+            belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad))
+        if (self.depth == 1 and self.robot_model == "soft" and not grad and N > 4
+                and (_is_scalar(beta) or beta.dim() == 1)):
+            game = self.game
+            AH, AR = game.num_actions_h, game.num_actions_r
+            util = torch.empty(G, AR, N, dtype=belief.dtype, device=dev)
+            log_pi_at = torch.empty(G, AH, TH, N, dtype=belief.dtype, device=dev)
+            chosen = torch.empty(G, dtype=torch.long, device=dev)
+            if isinstance(beta, torch.Tensor) and beta.dim() == 1:
+                beta = beta.expand(G)
+            self._fused_loop(state, belief, beta,
+                             at=(action_r, None if act_on is None else act_on % N, util,
+                                 log_pi_at, chosen))
+            return ActionPlan(util.transpose(1, 2), log_pi_at.permute(0, 3, 1, 2), chosen)
+        plan = self.evaluate_grouped(state, belief, beta)
+        if action_r is None:
+            action_r = first_argmax(plan.util[:, act_on])
+        idx = action_r.view(G, 1, 1, 1, 1).expand(G, N, plan.log_pi_h.shape[-3], 1, TH)
+        return ActionPlan(plan.util, plan.log_pi_h.gather(-2, idx).squeeze(-2), action_r)
+
+    def _fused_tables(self, entry):
+        """W⁰ at the successors with a row of ones appended, ``[state, J, Θ + 1, AR']``, for
+        :meth:`_fused_chunk` (cached with the leaf tables of one β; ``None`` when the game
+        is too large to keep the wide tables)."""
+        cache = entry.m_tables
+        if "wide_aug" not in cache:
+            tables = self._wide_tables(entry)
+            cache["wide_aug"] = None if tables is None else _with_ones_row(tables[1])
+        return cache["wide_aug"]
+
+    def _fused_chunk(self, state, belief, beta, m_rows, w_aug, ws, out, normalise=True):
+        """One chunk of the soft :meth:`_level_one_wide` without autograd, in fewer passes
+        over memory than :meth:`_wide_chunk` (same numbers up to float round-off), into the
+        reused buffers of ``ws`` (:class:`_FusedWorkspace`) and the outputs ``out``:
+
+            U, Z  = [M | π̃] b                                      (one matmul, as before)
+            e[j, a', n] = exp(λ_R U/Z − max_{a'} λ_R U/Z)       (the soft robot, unnormalised)
+            [Σ_{a'} W⁰(s'_j, a', θ) e | Σ_{a'} e] = [W⁰ | 1] e          (one bmm gives both)
+            Q¹ = r + γ Σ_k T_k (Σ_{a'} W⁰ e)/(Σ_{a'} e)        (addcdiv when K = 1; Eqs. 3, 7)
+            x = β (Q¹ − max_{a_H} Q¹),  Z_H = Σ_{a_H} eˣ
+            log π_H¹ = x − log Z_H,  W¹ = Σ_{a_H} eˣ Q¹ / Z_H                     (Eq. 1)
+
+        Args:
+            state ``[C']``, belief ``[C', N, Θ]`` (C' ≤ ws.C groups), m_rows ``[C', L + AH·AR,
+            Θ]``, w_aug ``[C', J, Θ + 1, AR']``; out: (Q¹, log π_H¹ ``[C', AH, AR, Θ, N]``, W¹
+            ``[C', AR, Θ, N]``, util ``[C', AR, N]``).
+            normalise: ``False`` leaves x in place of log π_H¹ and returns ``Z_H [C', 1, AR,
+                Θ, N]`` (log π_H¹ = x − log Z_H, for the rows the caller needs).
+        """
+        game = self.game
+        C, N, TH = belief.shape
+        AH, AR, K = game.next_state.shape[1:]
+        J, L = AH * AR * K, AH * AR * K * AR
+        q, log_pi, w, util = out
+        b_t = belief.transpose(-1, -2)  # [C, Θ, N]
+        um = torch.matmul(m_rows, b_t, out=ws.um[:C])  # [C, L + AH·AR, N]
+        rz = torch.clamp_min(um[:, L:], torch.finfo(um.dtype).tiny, out=ws.rz[:C])
+        rz.reciprocal_().mul_(self.soft_rationality)  # λ_R / Z
+        e = torch.mul(um[:, :L].view(C, AH, AR, K, AR, N), rz.view(C, AH, AR, 1, 1, N),
+                      out=ws.e[:C])  # λ_R · util(s'_j, b'_n, a')
+        e.sub_(torch.amax(e, -2, keepdim=True, out=ws.mx[:C])).exp_()
+        v = torch.bmm(w_aug.view(C * J, TH + 1, AR), e.view(C * J, AR, N),
+                      out=ws.v[:C * J]).view(C, AH, AR, K, TH + 1, N)
+        r = _take(game.reward, state).unsqueeze(-1)  # [C, AH, AR, Θ, 1]
+        if K == 1:
+            torch.addcdiv(r, v[:, :, :, 0, :TH], v[:, :, :, 0, TH:], value=game.gamma, out=q)
+        else:
+            vk = torch.div(v[..., :TH, :], v[..., TH:, :], out=ws.vk[:C])  # V⁰ [C,AH,AR,K,Θ,N]
+            vk.mul_(_take(game.next_prob, state)[..., None, None])
+            torch.add(r, vk.sum(3), alpha=game.gamma, out=q)
+        if self._has_terminal:
+            q.masked_fill_(_take(game.terminal, state).view(C, 1, 1, 1, 1), 0.0)
+        x = torch.sub(q, torch.amax(q, 1, keepdim=True, out=ws.m2[:C]), out=log_pi)
+        if not (isinstance(beta, float) and beta == 1.0):
+            x.mul_(beta if _is_scalar(beta) else beta.view(C, 1, 1, 1, 1))
+        ex = torch.exp(x, out=ws.ex[:C])
+        zh = torch.sum(ex, 1, keepdim=True, out=ws.zh[:C])  # [C, 1, AR, Θ, N]
+        torch.sum(ex.mul_(q), 1, out=w).div_(zh.squeeze(1))  # W¹
+        torch.sum(torch.mul(w, b_t.unsqueeze(1), out=ws.wb[:C]), 2, out=util)
+        if not normalise:
+            return zh
+        x.sub_(zh.log_())  # log π_H¹
+        return None
 
     def _close_level_one(self, state, v, beta, const: bool):
         """Q¹, log π_H¹ and W¹ from the continuation values ``v`` = V⁰(s'_k, b', θ)
@@ -900,6 +1104,38 @@ class BeliefSpacePlanner:
         # Σ_θ b(θ) W(a_R, θ) (the wide depth-1 path returns it)
         util = out[3] if len(out) > 3 else (w * belief.unsqueeze(-2)).sum(-1)
         return BeliefQ(q=q, log_pi_h=log_pi, w=w, util=util)
+
+
+class _FusedWorkspace:
+    """Buffers of :meth:`BeliefSpacePlanner._fused_chunk` for chunks of up to C groups of
+    N beliefs, allocated once per evaluation and reused by every chunk (fresh large
+    tensors per chunk would cost a page fault per 4 KiB on first touch)."""
+
+    def __init__(self, C, N, AH, AR, K, TH, dtype, device, outputs: bool = False):
+        J = AH * AR * K
+        new = lambda *shape: torch.empty(*shape, dtype=dtype, device=device)  # noqa: E731
+        # Q¹, log π_H¹ and W¹ of one chunk, when they are not written out
+        self.q = new(C, AH, AR, TH, N) if outputs else None
+        self.lp = new(C, AH, AR, TH, N) if outputs else None
+        self.w = new(C, AR, TH, N) if outputs else None
+        self.um = new(C, J * AR + AH * AR, N)
+        self.rz = new(C, AH * AR, N)
+        self.e = new(C, AH, AR, K, AR, N)
+        self.mx = new(C, AH, AR, K, 1, N)
+        self.v = new(C * J, TH + 1, N)
+        self.vk = new(C, AH, AR, K, TH, N) if K > 1 else None
+        self.m2 = new(C, 1, AR, TH, N)
+        self.ex = new(C, AH, AR, TH, N)
+        self.zh = new(C, 1, AR, TH, N)
+        self.wb = new(C, AR, TH, N)
+
+
+def _with_ones_row(w_rows: torch.Tensor) -> torch.Tensor:
+    """``[..., Θ, AR']`` → ``[..., Θ + 1, AR']`` with a last row of ones (so that one bmm
+    with the unnormalised soft policy also gives its normaliser)."""
+    ones = torch.ones(*w_rows.shape[:-2], 1, w_rows.shape[-1], dtype=w_rows.dtype,
+                      device=w_rows.device)
+    return torch.cat([w_rows, ones], -2).contiguous()
 
 
 def _take(table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
