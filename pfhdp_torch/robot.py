@@ -115,7 +115,8 @@ class BayesianRobot(nn.Module):
             :meth:`act` and :meth:`human_log_lik`; for the Boltzmann human model of this
             class the planner skips writing out Q and π_H at the other robot actions.
         """
-        if self.human_model == "boltzmann" and type(self).plan_grouped is BayesianRobot.plan_grouped:
+        own_plan = type(self).plan_grouped is BayesianRobot.plan_grouped
+        if self.human_model == "boltzmann" and own_plan:
             return self.planner.evaluate_at_action(state, belief, self._beta_arg(beta_r),
                                                    action_r, act_on=act_on)
         plan = self.plan_grouped(state, belief, beta_r=beta_r)

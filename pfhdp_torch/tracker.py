@@ -48,7 +48,7 @@ from pyro.poutine.util import prune_subsample_sites
 
 from ._numerics import episode_uniforms, flush_denormal
 from .errors import TrackerFailed
-from .planning import ActionPlan, BeliefQ
+from .planning import ActionPlan
 from .robot import BayesianRobot
 
 __all__ = [
