@@ -332,8 +332,16 @@ class TrackerModel:
         b = state["b_R"]
         a_h = prev  # [batch]
         ll = state["human_log_lik"]  # [particle, batch, AH, Θ] at (s⁽ᵗ⁻¹⁾, a_R⁽ᵗ⁻¹⁾)
-        idx = a_h.expand(ll.shape[:-2])[..., None, None].expand(*ll.shape[:-2], 1, ll.shape[-1])
-        return self.robot.update_from_log_lik(b, ll.gather(-2, idx).squeeze(-2))
+        if ll.dim() == 4 and a_h.shape == ll.shape[1:2]:
+            # rows (e, a_H⁽ᵉ⁾) of ll viewed as [particle, batch · AH, Θ]: contiguous copies
+            n, e, ah, th = ll.shape
+            rows = torch.arange(e, device=a_h.device) * ah + a_h
+            ll_a = ll.reshape(n, e * ah, th).index_select(1, rows)
+        else:
+            idx = a_h.expand(ll.shape[:-2])[..., None, None].expand(*ll.shape[:-2], 1,
+                                                                    ll.shape[-1])
+            ll_a = ll.gather(-2, idx).squeeze(-2)
+        return self.robot.update_from_log_lik(b, ll_a)
 
     def jitter_dist(self, state, prev_a_h, ctx):
         """Dirichlet(κ · update(b) + ε) around the predicted particles (Eq. 10 + jitter).
@@ -687,9 +695,13 @@ class BatchedSMCFilter(SMCFilter):
         idx = self._ancestors(lw, probs, u)  # [particle, batch]
         ident = torch.arange(self.num_particles, device=idx.device).unsqueeze(-1).expand_as(idx)
         idx = torch.where(need, idx, ident)
+        # ancestor i of episode e is row i · batch + e of each state tensor viewed as
+        # [particle · batch, ...]: one contiguous copy per row
+        n, e = idx.shape
+        rows = (idx * e + torch.arange(e, device=idx.device)).reshape(-1)
         for key, value in list(self.state.items()):
-            index = idx.view(idx.shape + (1,) * (value.dim() - 2)).expand_as(value)
-            dict.__setitem__(self.state, key, value.gather(0, index))
+            picked = value.reshape(n * e, *value.shape[2:]).index_select(0, rows)
+            dict.__setitem__(self.state, key, picked.view(value.shape))
         self.state._log_weights = torch.where(need, self._resampled_log_weights(lw, idx), lw)
 
     def _ancestors(self, log_weights, probs, uniform) -> torch.Tensor:
