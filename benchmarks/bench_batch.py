@@ -17,6 +17,7 @@ One thread (``torch.set_num_threads(1)``, OMP/MKL threads 1) unless ``--threads`
     python benchmarks/bench_batch.py                       # both games, 1/10/100/1000
     python benchmarks/bench_batch.py --games chefworld-10x6 --episodes 1 10 100 \\
         --steps 20 --rejuvenation jitter --robot-model argmax
+    python benchmarks/bench_batch.py --episodes 1 100 --repeats 5 --split   # mean ± s.e.
     python benchmarks/bench_batch.py --smoke               # tiny run, to check that it runs
 """
 
@@ -110,6 +111,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--split", action="store_true",
                    help="also time the loop without the resample-move (its replays' share)")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="runs of every (game, E), interleaved; > 1 prints mean ± s.e.")
     p.add_argument("--json", default=None, help="also write the rows to this JSON-lines file")
     p.add_argument("--smoke", action="store_true",
                    help="a tiny run (ChefWorld 4 × 3, 1 and 3 episodes, 10 steps) in-process")
@@ -127,20 +130,25 @@ def main(argv=None) -> int:
         rows = []
         env = dict(os.environ, OMP_NUM_THREADS=str(args.threads),
                    MKL_NUM_THREADS=str(args.threads))
-        for game in args.games:
-            for e in args.episodes:
-                spec = {"game": game, "episodes": e,
-                        "steps": _steps_for(e, args.steps, args.big_steps),
-                        "rejuvenation": args.rejuvenation, "robot_model": args.robot_model,
-                        "threads": args.threads, "split": args.split}
-                r = subprocess.run([sys.executable, os.path.abspath(__file__),
-                                    "--_child", json.dumps(spec)],
-                                   env=env, capture_output=True, text=True, check=False)
-                if r.returncode != 0:
-                    sys.stderr.write(r.stderr)
-                    return r.returncode
-                rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
-                _print_row(rows, rows[-1])
+        # rounds of every (game, E) in turn, so that drifting load hits all alike
+        for rep in range(args.repeats):
+            for game in args.games:
+                for e in args.episodes:
+                    spec = {"game": game, "episodes": e,
+                            "steps": _steps_for(e, args.steps, args.big_steps),
+                            "rejuvenation": args.rejuvenation, "robot_model": args.robot_model,
+                            "threads": args.threads, "split": args.split}
+                    r = subprocess.run([sys.executable, os.path.abspath(__file__),
+                                        "--_child", json.dumps(spec)],
+                                       env=env, capture_output=True, text=True, check=False)
+                    if r.returncode != 0:
+                        sys.stderr.write(r.stderr)
+                        return r.returncode
+                    rows.append(dict(json.loads(r.stdout.strip().splitlines()[-1]), rep=rep))
+                    if args.repeats == 1:
+                        _print_row(rows, rows[-1])
+        if args.repeats > 1:
+            _print_summary(rows)
     if args.smoke:
         for row in rows:
             _print_row(rows, row)
@@ -151,6 +159,34 @@ def main(argv=None) -> int:
             for row in rows:
                 fh.write(json.dumps(dict(row, load=load[0])) + "\n")
     return 0
+
+
+def _mean_se(xs: list[float]) -> str:
+    m = sum(xs) / len(xs)
+    se = (sum((x - m) ** 2 for x in xs) / (len(xs) - 1) / len(xs)) ** 0.5
+    return f"{m:7.3f} ± {se:5.3f}"
+
+
+def _print_summary(rows) -> None:
+    """Mean ± s.e. over the repeats of each (game, E): CPU ms per episode-step, the ratio to
+    the 1-episode cost of the same round (paired), and the loop without the move."""
+    for game in dict.fromkeys(r["game"] for r in rows):
+        g = [r for r in rows if r["game"] == game]
+        n = len({r["rep"] for r in g})
+        print(f"{game} (tracker {g[0]['rejuvenation']}, robot model {g[0]['robot_model']}); "
+              f"CPU ms per episode-step, mean ± s.e. over {n} runs; ratio to E = 1 of the "
+              f"same round")
+        for e in dict.fromkeys(r["episodes"] for r in g):
+            at = [r for r in g if r["episodes"] == e]
+            line = f"  E={e:5d} T={at[0]['steps']:3d}  cpu {_mean_se([r['cpu_ms'] for r in at])}"
+            base = {r["rep"]: r for r in g if r["episodes"] == 1}
+            if base:
+                line += "  ratio " + _mean_se([r["cpu_ms"] / base[r["rep"]]["cpu_ms"]
+                                              for r in at if r["rep"] in base])
+            if "nomove_cpu_ms" in at[0]:
+                line += "  no-move " + _mean_se([r["nomove_cpu_ms"] for r in at])
+            line += f"  peak {max(r['peak_mib'] for r in at):7.1f} MiB"
+            print(line, flush=True)
 
 
 def _print_row(rows, row) -> None:

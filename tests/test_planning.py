@@ -344,21 +344,27 @@ def test_wide_grouped_path_matches_naive_and_one_belief_at_a_time(name, depth, r
                                atol=1e-8)
 
 
+@pytest.mark.parametrize("tables", ["cached", "lazy", "per-chunk"])
 @pytest.mark.parametrize("chunk", [None, 1])
 @pytest.mark.parametrize("robot_model", ROBOT_MODELS)
 @pytest.mark.parametrize("depth", [1, 2])
 @pytest.mark.parametrize("name", ["stochastic", "terminal"])
 def test_evaluate_at_action_is_log_pi_at_the_chosen_robot_action(name, depth, robot_model,
-                                                                  chunk):
+                                                                  chunk, tables):
     # util and log π_H at one a_R per group (given, or the argmax at one belief of the
     # group) against the naive recursion; the fused path (depth 1, soft, no autograd) never
     # writes log π_H out, the others gather it. Every state is a group, so groups with
-    # different a_R share a chunk.
+    # different a_R share a chunk. The per-state tables precomputed, filled state by state
+    # (a game too large to precompute them), or built for every chunk.
     game, ngame = _game_pair(name)
     planner = BeliefSpacePlanner(game, depth=depth, robot_model=robot_model,
                                  soft_rationality=LAMBDA_R)
     if chunk is not None:
         planner._WIDE_CHUNK = planner._FUSED_CHUNK = chunk
+    if tables != "cached":
+        planner._M_TABLE_MAX = 0
+    if tables == "per-chunk":
+        planner._LAZY_TABLE_MAX = 0
     rng = np.random.default_rng(500 + depth)
     G, N, TH_ = game.num_states, 12, game.num_thetas
     AR = game.num_actions_r

@@ -766,6 +766,7 @@ class BeliefSpacePlanner:
         entry = self._leaf_entry(beta) if const else None
         tables = self._wide_tables(entry) if const else None
         aug = self._fused_tables(entry) if const else None
+        lazy = self._lazy_fused_tables(entry) if const and aug is None else None
         # floats of the workspace per belief: U and Z, e, [W⁰ | 1] e, and x, eˣ, Q¹
         per_belief = L + AH * AR + L + AH * AR * K * (TH + 1) + 3 * AH * AR * TH
         if K > 1:
@@ -779,6 +780,8 @@ class BeliefSpacePlanner:
             b_c = beta if const else beta[lo:hi]
             if aug is not None:
                 m_c, w_c = _take(tables[0], s_c), _take(aug, s_c)
+            elif lazy is not None:
+                m_c, w_c = lazy.rows(s_c, lambda states: self._wide_tables_at(states, b_c))
             else:
                 m_c, w_c = self._wide_tables_at(s_c, b_c)
                 w_c = _with_ones_row(w_c)
@@ -871,6 +874,28 @@ class BeliefSpacePlanner:
             tables = self._wide_tables(entry)
             cache["wide_aug"] = None if tables is None else _with_ones_row(tables[1])
         return cache["wide_aug"]
+
+    #: elements of each of the lazily filled tables of :meth:`_lazy_fused_tables`
+    _LAZY_TABLE_MAX = 1 << 26
+
+    def _lazy_fused_tables(self, entry):
+        """The tables of :meth:`_fused_loop` for a game too large to precompute them for
+        every state (``_M_TABLE_MAX``): a :class:`_LazyRows` filled state by state as the
+        episodes visit them, cached with the leaf tables of one β; ``None`` beyond
+        ``_LAZY_TABLE_MAX`` elements (then every chunk builds its rows)."""
+        cache = entry.m_tables
+        if "lazy" not in cache:
+            game = self.game
+            S, TH = game.num_states, game.num_thetas
+            AH, AR, K = game.next_state.shape[1:]
+            J = AH * AR * K
+            rows = (S, J * AR + AH * AR, TH)
+            aug = (S, J, TH + 1, AR)
+            if max(math.prod(rows), math.prod(aug)) > self._LAZY_TABLE_MAX:
+                cache["lazy"] = None
+            else:
+                cache["lazy"] = _LazyRows(rows, aug, game.reward.dtype, game.device)
+        return cache["lazy"]
 
     def _fused_chunk(self, state, belief, beta, m_rows, w_aug, ws, out, normalise=True):
         """One chunk of the soft :meth:`_level_one_wide` without autograd, in fewer passes
@@ -1128,6 +1153,29 @@ class _FusedWorkspace:
         self.ex = new(C, AH, AR, TH, N)
         self.zh = new(C, 1, AR, TH, N)
         self.wb = new(C, AR, TH, N)
+
+
+class _LazyRows:
+    """Per-state tables ([M | π̃] rows ``[S, L + AH·AR, Θ]`` and W⁰ at the successors with a
+    row of ones ``[S, J, Θ + 1, AR']``) filled on first use of each state. The storage is
+    allocated empty, so on the CPU only the pages of visited states become resident."""
+
+    def __init__(self, rows_shape, aug_shape, dtype, device):
+        self.m = torch.empty(rows_shape, dtype=dtype, device=device)
+        self.w = torch.empty(aug_shape, dtype=dtype, device=device)
+        self.filled = torch.zeros(rows_shape[0], dtype=torch.bool, device=device)
+
+    def rows(self, state: torch.Tensor, build):
+        """The rows at ``state [C]``; ``build(states)`` gives (m rows, W rows ``[·, J, Θ,
+        AR']``) for the states not filled yet."""
+        missing = state[~self.filled[state]]
+        if missing.numel():
+            missing = missing.unique()
+            m_new, w_new = build(missing)
+            self.m[missing] = m_new
+            self.w[missing] = _with_ones_row(w_new)
+            self.filled[missing] = True
+        return _take(self.m, state), _take(self.w, state)
 
 
 def _with_ones_row(w_rows: torch.Tensor) -> torch.Tensor:
