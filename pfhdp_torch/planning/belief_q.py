@@ -781,7 +781,7 @@ class BeliefSpacePlanner:
             if aug is not None:
                 m_c, w_c = _take(tables[0], s_c), _take(aug, s_c)
             elif lazy is not None:
-                m_c, w_c = lazy.rows(s_c, lambda states: self._wide_tables_at(states, b_c))
+                m_c, w_c = lazy.rows(s_c, lambda states: self._wide_tables_at(states, beta))
             else:
                 m_c, w_c = self._wide_tables_at(s_c, b_c)
                 w_c = _with_ones_row(w_c)
