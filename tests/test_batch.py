@@ -57,6 +57,31 @@ def _cost_per_episode_step(agents, episodes: int, steps: int) -> float:
     return best
 
 
+@pytest.mark.parametrize("model", ["chefworld-4x3", "gridworld-5x5-f3"])
+def test_the_step_plans_particle_sets_at_one_robot_action(model, monkeypatch):
+    # the filter's weighing, the robot's own step and the move's replays plan each particle
+    # set through evaluate_at_action's fused path (util and log π_H at a_R only): no
+    # evaluation of a particle set writes Q and π_H for every robot action out
+    from pfhdp_torch.planning import BeliefSpacePlanner
+
+    calls = {"fused": 0, "full": 0}
+    fused, full = BeliefSpacePlanner._fused_loop, BeliefSpacePlanner.evaluate_grouped
+
+    def count_fused(self, *args, **kwargs):
+        calls["fused"] += kwargs.get("at") is not None
+        return fused(self, *args, **kwargs)
+
+    def count_full(self, state, belief, *args, **kwargs):
+        calls["full"] += belief.shape[-2] > 1  # a particle set (the human plans at one b_H)
+        return full(self, state, belief, *args, **kwargs)
+
+    monkeypatch.setattr(BeliefSpacePlanner, "_fused_loop", count_fused)
+    monkeypatch.setattr(BeliefSpacePlanner, "evaluate_grouped", count_full)
+    simulate(_agents(model, "move", "soft"), steps=12, seeds=[0, 1])
+    assert calls["full"] == 0
+    assert calls["fused"] == 12 + 10  # one per step, and the replay of 10 steps after step 10
+
+
 @pytest.mark.slow
 def test_per_episode_cost_falls_with_the_batch_size():
     # ChefWorld 10 × 6, N_b = 100, jitter tracker, one thread: 50 batched episodes cost well

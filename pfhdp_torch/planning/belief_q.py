@@ -34,6 +34,7 @@ contraction per belief.
 from __future__ import annotations
 
 import math
+import threading
 from typing import NamedTuple
 
 import torch
@@ -550,7 +551,8 @@ class BeliefSpacePlanner:
         then runs over the contiguous N dim, the contraction over a' is one batched matmul of
         ``[Θ, AR'] @ [AR', N]`` per (group, j), and no ``[*G, N, AH, AR, K, AR', Θ]`` product
         is formed. Groups are processed in chunks (``_WIDE_CHUNK`` elements of U each) whose
-        outputs go straight into the result tensors.
+        outputs go straight into the result tensors. The soft reading without autograd
+        takes :meth:`_fused_loop` instead (the same numbers in fewer passes over memory).
 
         Returns ``(Q¹, log π_H¹, W¹, util¹)``: ``[*G, N, AH, AR, Θ]`` (twice, views of
         ``[*G, AH, AR, Θ, N]`` tensors), ``[*G, N, AR, Θ]`` and ``[*G, N, AR]``.
@@ -576,7 +578,7 @@ class BeliefSpacePlanner:
         log_pi = torch.empty_like(q)
         w = torch.empty(G, AR, TH, N, dtype=dtype, device=dev)
         util = torch.empty(G, AR, N, dtype=dtype, device=dev)
-        if soft and not grad:
+        if soft and not grad and self._FUSED:
             self._fused_loop(state, belief, beta, full=(q, log_pi, w, util))
         else:
             step = G if grad else max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
@@ -742,8 +744,10 @@ class BeliefSpacePlanner:
         torch.sum(out[2] * b_t.unsqueeze(1), 2, out=out[3])
         return out
 
+    #: whether the soft reading without autograd takes the fused path (:meth:`_fused_loop`)
+    _FUSED = True
     #: the fused soft path's chunk of groups: elements of its workspace (8 MiB in float32),
-    #: allocated once per evaluation and reused by every chunk (chosen by measurement:
+    #: reused by every chunk and kept between evaluations (chosen by measurement:
     #: smaller chunks pay more per-operation overhead, larger ones fall out of cache)
     _FUSED_CHUNK = 1 << 21
 
@@ -772,8 +776,7 @@ class BeliefSpacePlanner:
         if K > 1:
             per_belief += AH * AR * K * TH
         step = max(1, self._FUSED_CHUNK // (N * per_belief))
-        ws = _FusedWorkspace(min(step, G), N, AH, AR, K, TH, belief.dtype, belief.device,
-                             outputs=full is None)
+        ws = self._workspace(min(step, G), N, belief.dtype, belief.device, full is None)
         for lo in range(0, G, step):
             hi = min(G, lo + step)
             s_c = state[lo:hi]
@@ -846,7 +849,7 @@ class BeliefSpacePlanner:
             beta = beta.to(belief.dtype)
         grad = torch.is_grad_enabled() and (
             belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad))
-        if (self.depth == 1 and self.robot_model == "soft" and not grad and N > 4
+        if (self._FUSED and self.depth == 1 and self.robot_model == "soft" and not grad and N > 4
                 and (_is_scalar(beta) or beta.dim() == 1)):
             game = self.game
             AH, AR = game.num_actions_h, game.num_actions_r
@@ -874,6 +877,24 @@ class BeliefSpacePlanner:
             tables = self._wide_tables(entry)
             cache["wide_aug"] = None if tables is None else _with_ones_row(tables[1])
         return cache["wide_aug"]
+
+    _WORKSPACES = 2  # fused-path workspaces kept between evaluations
+
+    def _workspace(self, C, N, dtype, device, outputs: bool):
+        """A :class:`_FusedWorkspace` for chunks of C groups of N beliefs, kept between
+        evaluations (the last ``_WORKSPACES`` shapes, per thread): a fresh one per call
+        would page-fault its memory in again each time."""
+        key = (C, N, dtype, str(device), outputs, threading.get_ident())
+        cache = self.__dict__.setdefault("_ws_cache", {})
+        ws = cache.pop(key, None)
+        if ws is None:
+            game = self.game
+            AH, AR, K = game.next_state.shape[1:]
+            ws = _FusedWorkspace(C, N, AH, AR, K, game.num_thetas, dtype, device, outputs)
+            while len(cache) >= self._WORKSPACES:
+                cache.pop(next(iter(cache)))
+        cache[key] = ws  # most recent last
+        return ws
 
     #: elements of each of the lazily filled tables of :meth:`_lazy_fused_tables`
     _LAZY_TABLE_MAX = 1 << 26
@@ -1133,8 +1154,8 @@ class BeliefSpacePlanner:
 
 class _FusedWorkspace:
     """Buffers of :meth:`BeliefSpacePlanner._fused_chunk` for chunks of up to C groups of
-    N beliefs, allocated once per evaluation and reused by every chunk (fresh large
-    tensors per chunk would cost a page fault per 4 KiB on first touch)."""
+    N beliefs, reused by every chunk and kept by the planner between evaluations (fresh
+    large tensors would cost a page fault per 4 KiB on first touch)."""
 
     def __init__(self, C, N, AH, AR, K, TH, dtype, device, outputs: bool = False):
         J = AH * AR * K
