@@ -1,7 +1,7 @@
 """Batched episodes: E episodes in one call are the E single-episode runs (same seeds), for
 both rejuvenations of the tracker and both robot models inside the human's planning, on a
 real model file; the per-episode cost falls with the batch size (a ratio measured in this
-process); and benchmarks/bench_batch.py runs (smoke mode)."""
+process); and benchmarks/bench_batch.py and bench_planner.py run (smoke mode)."""
 
 from __future__ import annotations
 
@@ -114,3 +114,18 @@ def test_bench_batch_smoke(capsys):
         torch.set_num_threads(threads)
     out = capsys.readouterr().out
     assert "E=    1" in out and "E=    3" in out and "ratio" in out and "threads 1" in out
+
+
+def test_bench_planner_smoke(capsys):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        bench_planner = importlib.import_module("bench_planner")
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    threads = torch.get_num_threads()
+    try:
+        assert bench_planner.main(["--smoke"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    assert "chefworld-4x3: 1225 multiply-adds per belief" in out and "contractions" in out
