@@ -5,13 +5,12 @@ process); and benchmarks/bench_batch.py and bench_planner.py run (smoke mode).""
 
 from __future__ import annotations
 
-import importlib
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
+from _bench import run_benchmark
 
 from pfhdp_torch import build_agents, load_model, simulate
 
@@ -102,30 +101,12 @@ def test_per_episode_cost_falls_with_the_batch_size():
 
 
 def test_bench_batch_smoke(capsys):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        bench_batch = importlib.import_module("bench_batch")
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    threads = torch.get_num_threads()
-    try:
-        assert bench_batch.main(["--smoke"]) == 0
-    finally:
-        torch.set_num_threads(threads)
+    assert run_benchmark("bench_batch", "--smoke") == 0
     out = capsys.readouterr().out
     assert "E=    1" in out and "E=    3" in out and "ratio" in out and "threads 1" in out
 
 
 def test_bench_planner_smoke(capsys):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        bench_planner = importlib.import_module("bench_planner")
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    threads = torch.get_num_threads()
-    try:
-        assert bench_planner.main(["--smoke"]) == 0
-    finally:
-        torch.set_num_threads(threads)
+    assert run_benchmark("bench_planner", "--smoke") == 0
     out = capsys.readouterr().out
     assert "chefworld-4x3: 1225 multiply-adds per belief" in out and "contractions" in out

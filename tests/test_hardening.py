@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from _bench import run_benchmark
 
 from pfhdp_torch import ModelFileError, load_model, read_traces
 from pfhdp_torch.cli import main
@@ -494,17 +495,7 @@ def test_thread_count_flag_env_and_default(tmp_path, monkeypatch, capsys):
 
 
 def test_bench_threads_smoke(capsys):
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_threads.py"
-    spec = importlib.util.spec_from_file_location("bench_threads", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    before = torch.get_num_threads()
-    try:
-        assert mod.main(["--smoke"]) == 0
-    finally:
-        torch.set_num_threads(before)
+    assert run_benchmark("bench_threads", "--smoke") == 0
     out = capsys.readouterr().out
     assert "default / one thread:" in out and "one (1)" in out
 
