@@ -56,8 +56,9 @@ def _cost_per_episode_step(agents, episodes: int, steps: int) -> float:
     return best
 
 
+@pytest.mark.parametrize("robot_model", ["soft", "argmax"])
 @pytest.mark.parametrize("model", ["chefworld-4x3", "gridworld-5x5-f3"])
-def test_the_step_plans_particle_sets_at_one_robot_action(model, monkeypatch):
+def test_the_step_plans_particle_sets_at_one_robot_action(model, robot_model, monkeypatch):
     # the filter's weighing, the robot's own step and the move's replays plan each particle
     # set through evaluate_at_action's fused path (util and log π_H at a_R only): no
     # evaluation of a particle set writes Q and π_H for every robot action out
@@ -76,7 +77,7 @@ def test_the_step_plans_particle_sets_at_one_robot_action(model, monkeypatch):
 
     monkeypatch.setattr(BeliefSpacePlanner, "_fused_loop", count_fused)
     monkeypatch.setattr(BeliefSpacePlanner, "evaluate_grouped", count_full)
-    simulate(_agents(model, "move", "soft"), steps=12, seeds=[0, 1])
+    simulate(_agents(model, "move", robot_model), steps=12, seeds=[0, 1])
     assert calls["full"] == 0
     assert calls["fused"] == 12 + 10  # one per step, and the replay of 10 steps after step 10
 

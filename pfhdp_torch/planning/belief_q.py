@@ -551,8 +551,8 @@ class BeliefSpacePlanner:
         then runs over the contiguous N dim, the contraction over a' is one batched matmul of
         ``[Θ, AR'] @ [AR', N]`` per (group, j), and no ``[*G, N, AH, AR, K, AR', Θ]`` product
         is formed. Groups are processed in chunks (``_WIDE_CHUNK`` elements of U each) whose
-        outputs go straight into the result tensors. The soft reading without autograd
-        takes :meth:`_fused_loop` instead (the same numbers in fewer passes over memory).
+        outputs go straight into the result tensors. Without autograd, either reading takes
+        :meth:`_fused_loop` instead (the same numbers in fewer passes over memory).
 
         Returns ``(Q¹, log π_H¹, W¹, util¹)``: ``[*G, N, AH, AR, Θ]`` (twice, views of
         ``[*G, AH, AR, Θ, N]`` tensors), ``[*G, N, AR, Θ]`` and ``[*G, N, AR]``.
@@ -578,7 +578,7 @@ class BeliefSpacePlanner:
         log_pi = torch.empty_like(q)
         w = torch.empty(G, AR, TH, N, dtype=dtype, device=dev)
         util = torch.empty(G, AR, N, dtype=dtype, device=dev)
-        if soft and not grad and self._FUSED:
+        if not grad and self._FUSED:
             self._fused_loop(state, belief, beta, full=(q, log_pi, w, util))
         else:
             step = G if grad else max(1, self._WIDE_CHUNK // (N * (L + AH * AR)))
@@ -744,7 +744,7 @@ class BeliefSpacePlanner:
         torch.sum(out[2] * b_t.unsqueeze(1), 2, out=out[3])
         return out
 
-    #: whether the soft reading without autograd takes the fused path (:meth:`_fused_loop`)
+    #: whether depth 1 without autograd takes the fused path (:meth:`_fused_loop`)
     _FUSED = True
     #: the fused soft path's chunk of groups: elements of its workspace (8 MiB in float32),
     #: reused by every chunk and kept between evaluations (chosen by measurement:
@@ -752,7 +752,7 @@ class BeliefSpacePlanner:
     _FUSED_CHUNK = 1 << 21
 
     def _fused_loop(self, state, belief, beta, *, full=None, at=None):
-        """Run :meth:`_fused_chunk` over chunks of groups (no autograd, soft robot model).
+        """Run :meth:`_fused_chunk` over chunks of groups (depth 1, no autograd).
 
         Args:
             state: ``[G]``; belief: ``[G, N, Θ]``; beta: a constant or ``[G]``.
@@ -826,10 +826,9 @@ class BeliefSpacePlanner:
         Returns:
             :class:`ActionPlan`: ``util [G, N, AR]`` (as ``evaluate_grouped``),
             ``log_pi_h [G, N, AH, Θ]`` = log π_Hᵈ(a_H | s, b_n, a_R, θ) at the group's a_R,
-            and that ``action_r [G]``. At depth 1 under the soft robot model without
-            autograd, Q and log π_H at the other robot actions are never written out (they
-            stay in one chunk's cache-sized buffers); otherwise it evaluates everything and
-            gathers.
+            and that ``action_r [G]``. At depth 1 without autograd, Q and log π_H at the
+            other robot actions are never written out (they stay in one chunk's cache-sized
+            buffers); otherwise it evaluates everything and gathers.
         """
         if (action_r is None) == (act_on is None):
             raise PlanningError("evaluate_at_action needs exactly one of action_r and act_on")
@@ -849,7 +848,7 @@ class BeliefSpacePlanner:
             beta = beta.to(belief.dtype)
         grad = torch.is_grad_enabled() and (
             belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad))
-        if (self._FUSED and self.depth == 1 and self.robot_model == "soft" and not grad and N > 4
+        if (self._FUSED and self.depth == 1 and not grad and N > 4
                 and (_is_scalar(beta) or beta.dim() == 1)):
             game = self.game
             AH, AR = game.num_actions_h, game.num_actions_r
@@ -919,14 +918,18 @@ class BeliefSpacePlanner:
         return cache["lazy"]
 
     def _fused_chunk(self, state, belief, beta, m_rows, w_aug, ws, out, normalise=True):
-        """One chunk of the soft :meth:`_level_one_wide` without autograd, in fewer passes
-        over memory than :meth:`_wide_chunk` (same numbers up to float round-off), into the
-        reused buffers of ``ws`` (:class:`_FusedWorkspace`) and the outputs ``out``:
+        """One chunk of :meth:`_level_one_wide` without autograd, in fewer passes over memory
+        than :meth:`_wide_chunk` (same numbers up to float round-off), into the reused
+        buffers of ``ws`` (:class:`_FusedWorkspace`) and the outputs ``out``:
 
             U, Z  = [M | π̃] b                                      (one matmul, as before)
+          soft robot model:
             e[j, a', n] = exp(λ_R U/Z − max_{a'} λ_R U/Z)       (the soft robot, unnormalised)
             [Σ_{a'} W⁰(s'_j, a', θ) e | Σ_{a'} e] = [W⁰ | 1] e          (one bmm gives both)
             Q¹ = r + γ Σ_k T_k (Σ_{a'} W⁰ e)/(Σ_{a'} e)        (addcdiv when K = 1; Eqs. 3, 7)
+          argmax robot model:
+            Q¹ = r + γ Σ_k T_k W⁰(s'_j, argmax_{a'} U, θ)                    (Eqs. 3, 4, 7)
+          then
             x = β (Q¹ − max_{a_H} Q¹),  Z_H = Σ_{a_H} eˣ
             log π_H¹ = x − log Z_H,  W¹ = Σ_{a_H} eˣ Q¹ / Z_H                     (Eq. 1)
 
@@ -944,20 +947,32 @@ class BeliefSpacePlanner:
         q, log_pi, w, util = out
         b_t = belief.transpose(-1, -2)  # [C, Θ, N]
         um = torch.matmul(m_rows, b_t, out=ws.um[:C])  # [C, L + AH·AR, N]
-        rz = torch.clamp_min(um[:, L:], torch.finfo(um.dtype).tiny, out=ws.rz[:C])
-        rz.reciprocal_().mul_(self.soft_rationality)  # λ_R / Z
-        e = torch.mul(um[:, :L].view(C, AH, AR, K, AR, N), rz.view(C, AH, AR, 1, 1, N),
-                      out=ws.e[:C])  # λ_R · util(s'_j, b'_n, a')
-        e.sub_(torch.amax(e, -2, keepdim=True, out=ws.mx[:C])).exp_()
-        v = torch.bmm(w_aug.view(C * J, TH + 1, AR), e.view(C * J, AR, N),
-                      out=ws.v[:C * J]).view(C, AH, AR, K, TH + 1, N)
         r = _take(game.reward, state).unsqueeze(-1)  # [C, AH, AR, Θ, 1]
-        if K == 1:
-            torch.addcdiv(r, v[:, :, :, 0, :TH], v[:, :, :, 0, TH:], value=game.gamma, out=q)
+        if self.robot_model == "argmax":
+            # V⁰(s'_j, b'_n, θ) = W⁰(s'_j, a*, θ), a* = argmax_{a'} U (Z > 0 does not move it)
+            a_star = _first_argmax_outer(um[:, :L].view(C, J, AR, N)).view(C, J, 1, N)
+            v = w_aug[:, :, :TH].gather(-1, a_star.expand(C, J, TH, N))  # [C, J, Θ, N]
+            v = v.view(C, AH, AR, K, TH, N)
+            if K == 1:
+                torch.add(r, v[:, :, :, 0], alpha=game.gamma, out=q)
+            else:
+                v = v * _take(game.next_prob, state)[..., None, None]
+                torch.add(r, v.sum(3), alpha=game.gamma, out=q)
         else:
-            vk = torch.div(v[..., :TH, :], v[..., TH:, :], out=ws.vk[:C])  # V⁰ [C,AH,AR,K,Θ,N]
-            vk.mul_(_take(game.next_prob, state)[..., None, None])
-            torch.add(r, vk.sum(3), alpha=game.gamma, out=q)
+            rz = torch.clamp_min(um[:, L:], torch.finfo(um.dtype).tiny, out=ws.rz[:C])
+            rz.reciprocal_().mul_(self.soft_rationality)  # λ_R / Z
+            e = torch.mul(um[:, :L].view(C, AH, AR, K, AR, N), rz.view(C, AH, AR, 1, 1, N),
+                          out=ws.e[:C])  # λ_R · util(s'_j, b'_n, a')
+            e.sub_(torch.amax(e, -2, keepdim=True, out=ws.mx[:C])).exp_()
+            v = torch.bmm(w_aug.view(C * J, TH + 1, AR), e.view(C * J, AR, N),
+                          out=ws.v[:C * J]).view(C, AH, AR, K, TH + 1, N)
+            if K == 1:
+                torch.addcdiv(r, v[:, :, :, 0, :TH], v[:, :, :, 0, TH:], value=game.gamma,
+                              out=q)
+            else:
+                vk = torch.div(v[..., :TH, :], v[..., TH:, :], out=ws.vk[:C])  # V⁰
+                vk.mul_(_take(game.next_prob, state)[..., None, None])
+                torch.add(r, vk.sum(3), alpha=game.gamma, out=q)
         if self._has_terminal:
             q.masked_fill_(_take(game.terminal, state).view(C, 1, 1, 1, 1), 0.0)
         x = torch.sub(q, torch.amax(q, 1, keepdim=True, out=ws.m2[:C]), out=log_pi)
