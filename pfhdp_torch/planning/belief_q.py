@@ -805,12 +805,11 @@ class BeliefSpacePlanner:
             chosen[lo:hi] = a_c
             # log π_H¹ = x − log Z_H at the rows (c, a_H, a_R = a_c) of x viewed as
             # [C·AH·AR, Θ·N] (and the rows (c, a_c) of Z_H as [C·AR, Θ·N])
-            rows = (torch.arange(C * AH, device=a_c.device).view(C, AH) * AR
-                    + a_c.view(C, 1)).view(-1)
+            rows = torch.add(ws.row_base[:C], a_c.view(C, 1)).view(-1)
             dst = log_pi_at[lo:hi].view(C, AH, TH * N)
             torch.index_select(out[1].view(C * AH * AR, TH * N), 0, rows,
                                out=dst.view(C * AH, TH * N))
-            z_rows = torch.arange(C, device=a_c.device) * AR + a_c
+            z_rows = torch.add(ws.z_base[:C], a_c)  # rows (c, a_c) of Z_H as [C·AR, ·]
             dst.sub_(zh.view(C * AR, TH * N).index_select(0, z_rows).log_().unsqueeze(1))
 
     def evaluate_at_action(self, state: torch.Tensor, belief: torch.Tensor,
@@ -1189,6 +1188,9 @@ class _FusedWorkspace:
         self.ex = new(C, AH, AR, TH, N)
         self.zh = new(C, 1, AR, TH, N)
         self.wb = new(C, AR, TH, N)
+        # row (c, a_H, 0) of [C·AH·AR, ·]: c·AH·AR + a_H·AR (add a_R for its a_R row)
+        self.row_base = torch.arange(C * AH, device=device).view(C, AH) * AR
+        self.z_base = torch.arange(C, device=device) * AR
 
 
 class _LazyRows:
