@@ -1,7 +1,7 @@
 """Batched episodes: E episodes in one call are the E single-episode runs (same seeds), for
 both rejuvenations of the tracker and both robot models inside the human's planning, on a
 real model file; the per-episode cost falls with the batch size (a ratio measured in this
-process); and benchmarks/bench_batch.py and bench_planner.py run (smoke mode)."""
+process); and benchmarks/bench_batch.py, bench_planner.py and bench_fused.py run (smoke mode)."""
 
 from __future__ import annotations
 
@@ -111,3 +111,9 @@ def test_bench_planner_smoke(capsys):
     assert run_benchmark("bench_planner", "--smoke") == 0
     out = capsys.readouterr().out
     assert "chefworld-4x3: 1225 multiply-adds per belief" in out and "contractions" in out
+
+
+def test_bench_fused_smoke(capsys):
+    assert run_benchmark("bench_fused", "--smoke") == 0
+    out = capsys.readouterr().out
+    assert "chefworld-4x3 E=2: fused" in out and "unfused / fused" in out

@@ -1,0 +1,73 @@
+"""The planner's fused path against its unfused one, paired in one process: whole
+interaction runs (the final policy included) alternating between the two, CPU time.
+
+The unfused path (``BeliefSpacePlanner._FUSED = False``) evaluates Q¹, π_H¹ and W¹ for
+every robot action with the broadcast/wide code and gathers log π_H at a_R afterwards;
+the fused one (the default) never writes them out. Printed per (game, E): ms per
+episode-step of each, and unfused / fused as mean ± s.e. over the pairs. One thread.
+
+    python benchmarks/bench_fused.py --games chefworld-10x6 --episodes 1 10 100
+    python benchmarks/bench_fused.py --smoke
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import torch
+
+
+def measure(game: str, episodes: int, steps: int, pairs: int) -> tuple[float, float, list]:
+    from pfhdp_torch import build_agents, load_model
+    from pfhdp_torch.interaction import run_interaction
+
+    agents = build_agents(load_model(game), algo="pfhdp")
+    planner = agents.robot.planner
+
+    def run(n):
+        run_interaction(human=agents.human, robot=agents.robot, tracker=agents.tracker,
+                        steps=n, seeds=list(range(episodes)),
+                        human_knows_belief=agents.human_knows_belief)
+
+    run(2)  # warm-up: leaf tables, workspaces
+    times = {True: [], False: []}
+    try:
+        for _ in range(pairs):
+            for fused in (True, False):
+                planner._FUSED = fused
+                c0 = time.thread_time()
+                run(steps)
+                times[fused].append((time.thread_time() - c0) / (episodes * steps) * 1e3)
+    finally:
+        planner._FUSED = True
+    ratios = [u / f for f, u in zip(times[True], times[False])]
+    return statistics.mean(times[True]), statistics.mean(times[False]), ratios
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--games", nargs="+", default=["chefworld-10x6", "gridworld-9x9-f5"])
+    p.add_argument("--episodes", nargs="+", type=int, default=[1, 10, 100])
+    p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--pairs", type=int, default=6)
+    p.add_argument("--smoke", action="store_true", help="ChefWorld 4 × 3, 2 episodes, 2 pairs")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    if args.smoke:
+        args.games, args.episodes, args.steps, args.pairs = ["chefworld-4x3"], [2], 4, 2
+    for game in args.games:
+        for e in args.episodes:
+            fused, unfused, r = measure(game, e, args.steps, args.pairs)
+            se = statistics.stdev(r) / len(r) ** 0.5 if len(r) > 1 else float("nan")
+            print(f"{game} E={e}: fused {fused:.3f}, unfused {unfused:.3f} ms per "
+                  f"episode-step; unfused / fused {statistics.mean(r):.3f} ± {se:.3f} "
+                  f"({len(r)} pairs)", flush=True)
+    print("threads 1; CPU time; the final policy included")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
