@@ -58,6 +58,27 @@ def _cost_per_episode_step(agents, episodes: int, steps: int) -> float:
 
 @pytest.mark.parametrize("robot_model", ["soft", "argmax"])
 @pytest.mark.parametrize("model", ["chefworld-4x3", "gridworld-5x5-f3"])
+def test_fused_planner_path_gives_the_unfused_runs(model, robot_model, monkeypatch):
+    # whole float32 runs on real model files (the move after step 10 included): the fused
+    # path (log π_H at a_R only, reused workspaces, lazily filled tables on GridWorld) takes
+    # the same actions as the unfused one and its beliefs agree to float round-off
+    from pfhdp_torch.planning import BeliefSpacePlanner
+
+    seeds = [0, 1, 2, 3]
+    fused = simulate(_agents(model, "move", robot_model), steps=12, seeds=seeds)
+    monkeypatch.setattr(BeliefSpacePlanner, "_FUSED", False)
+    unfused = simulate(_agents(model, "move", robot_model), steps=12, seeds=seeds)
+    for name in EXACT:
+        torch.testing.assert_close(getattr(fused, name), getattr(unfused, name), rtol=0, atol=0,
+                                   msg=name)
+    for name in CLOSE:
+        # float32, other orders of float sums over several operations: a few dozen ulps
+        torch.testing.assert_close(getattr(fused, name), getattr(unfused, name), rtol=2e-5,
+                                   atol=2e-5, equal_nan=True, msg=name)
+
+
+@pytest.mark.parametrize("robot_model", ["soft", "argmax"])
+@pytest.mark.parametrize("model", ["chefworld-4x3", "gridworld-5x5-f3"])
 def test_the_step_plans_particle_sets_at_one_robot_action(model, robot_model, monkeypatch):
     # the filter's weighing, the robot's own step and the move's replays plan each particle
     # set through evaluate_at_action's fused path (util and log π_H at a_R only): no
