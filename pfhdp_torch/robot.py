@@ -149,8 +149,8 @@ class BayesianRobot(nn.Module):
             ``[*batch, action_h, theta]``.
         """
         if isinstance(plan, ActionPlan):  # already at one a_R per element
-            a = torch.as_tensor(action_r, device=plan.action_r.device)
-            if not torch.equal(a.reshape(a.shape[:1]).expand_as(plan.action_r), plan.action_r):
+            a = torch.as_tensor(action_r, device=plan.action_r.device).reshape(-1)
+            if not torch.equal(a.expand_as(plan.action_r), plan.action_r):
                 raise ValueError("human_log_lik: the ActionPlan was made at other robot actions")
             return plan.log_pi_h
         lp = plan.log_pi_h if self.human_model == "boltzmann" else _rational_log_pi(plan.q)

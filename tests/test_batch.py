@@ -103,6 +103,26 @@ def test_the_step_plans_particle_sets_at_one_robot_action(model, robot_model, mo
     assert calls["fused"] == 12 + 10  # one per step, and the replay of 10 steps after step 10
 
 
+def test_plan_at_action_is_plan_grouped_then_act_and_human_log_lik():
+    # the robot's at-action plan (the tracker's and the step's) against the full plan
+    # followed by the robot's own act and human_log_lik; a plan made at other robot actions
+    # is refused rather than read at the wrong a_R
+    robot = _agents("chefworld-4x3", "move", "soft").robot
+    g = torch.Generator().manual_seed(0)
+    state = torch.randint(0, robot.game.num_states, (3,), generator=g)
+    belief = torch.distributions.Dirichlet(torch.ones(robot.game.num_thetas)).sample((3, 9))
+    with torch.no_grad():
+        at = robot.plan_at_action(state, belief, act_on=8)
+        full = robot.plan_grouped(state, belief)
+    a_r = robot.act(state, belief[:, 8])
+    assert torch.equal(at.action_r, a_r)
+    torch.testing.assert_close(at.util, full.util, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(robot.human_log_lik(at, a_r[:, None]),
+                               robot.human_log_lik(full, a_r[:, None]), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="other robot actions"):
+        robot.human_log_lik(at, ((a_r + 1) % robot.game.num_actions_r)[:, None])
+
+
 @pytest.mark.slow
 def test_per_episode_cost_falls_with_the_batch_size():
     # ChefWorld 10 × 6, N_b = 100, jitter tracker, one thread: 50 batched episodes cost well

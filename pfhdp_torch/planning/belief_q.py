@@ -888,7 +888,8 @@ class BeliefSpacePlanner:
         if ws is None:
             game = self.game
             AH, AR, K = game.next_state.shape[1:]
-            ws = _FusedWorkspace(C, N, AH, AR, K, game.num_thetas, dtype, device, outputs)
+            ws = _FusedWorkspace(C, N, AH, AR, K, game.num_thetas, dtype, device, outputs,
+                                 self.robot_model == "soft")
             while len(cache) >= self._WORKSPACES:
                 cache.pop(next(iter(cache)))
         cache[key] = ws  # most recent last
@@ -1171,7 +1172,7 @@ class _FusedWorkspace:
     N beliefs, reused by every chunk and kept by the planner between evaluations (fresh
     large tensors would cost a page fault per 4 KiB on first touch)."""
 
-    def __init__(self, C, N, AH, AR, K, TH, dtype, device, outputs: bool = False):
+    def __init__(self, C, N, AH, AR, K, TH, dtype, device, outputs: bool, soft: bool):
         J = AH * AR * K
         new = lambda *shape: torch.empty(*shape, dtype=dtype, device=device)  # noqa: E731
         # Q¹, log π_H¹ and W¹ of one chunk, when they are not written out
@@ -1179,11 +1180,12 @@ class _FusedWorkspace:
         self.lp = new(C, AH, AR, TH, N) if outputs else None
         self.w = new(C, AR, TH, N) if outputs else None
         self.um = new(C, J * AR + AH * AR, N)
-        self.rz = new(C, AH * AR, N)
-        self.e = new(C, AH, AR, K, AR, N)
-        self.mx = new(C, AH, AR, K, 1, N)
-        self.v = new(C * J, TH + 1, N)
-        self.vk = new(C, AH, AR, K, TH, N) if K > 1 else None
+        # the soft robot model's λ_R / Z, unnormalised policy, its max and [W⁰ | 1] e
+        self.rz = new(C, AH * AR, N) if soft else None
+        self.e = new(C, AH, AR, K, AR, N) if soft else None
+        self.mx = new(C, AH, AR, K, 1, N) if soft else None
+        self.v = new(C * J, TH + 1, N) if soft else None
+        self.vk = new(C, AH, AR, K, TH, N) if soft and K > 1 else None
         self.m2 = new(C, 1, AR, TH, N)
         self.ex = new(C, AH, AR, TH, N)
         self.zh = new(C, 1, AR, TH, N)
