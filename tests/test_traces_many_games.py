@@ -296,3 +296,24 @@ def test_map_fits_over_two_tracker_games_run(two_chefworlds):
     pp = fit_beta(data.traces, data.configs, method="map", per_person=True, num_steps=30)
     assert set(pp.person_beta) == {f"trace:seed-{s}" for s in (0, 1, 2, 100, 101)}
     assert all(math.isfinite(v["beta"]) for v in pp.person_beta.values())
+
+
+@pytest.mark.parametrize("per_person", [False, True])
+def test_fit_over_two_tracker_games_on_the_fake_device_matches_the_cpu(two_chefworlds,
+                                                                       per_person):
+    """The summed model of several tracker games with its games on another device (the
+    fake one of tests/device_audit.py, which refuses CPU operands as CUDA would): the same
+    estimate and θ̂ posterior as on the CPU, returned on the CPU."""
+    from device_audit import FAKE, FakeDevice
+
+    from pfhdp_torch.inference import fit_beta, load_dataset
+
+    d, files = two_chefworlds
+    data = load_dataset(files, models_dir=d / "models")
+    kw = dict(method="map", num_steps=5, per_person=per_person)
+    ref = fit_beta(data.traces, data.configs, **kw)
+    with FakeDevice():
+        got = fit_beta(data.traces.to(FAKE), data.configs, **kw)
+    assert (got.beta, got.beta_lo, got.beta_hi) == (ref.beta, ref.beta_lo, ref.beta_hi)
+    assert got.theta_posterior.device.type == "cpu"
+    assert torch.equal(got.theta_posterior, ref.theta_posterior)

@@ -351,14 +351,17 @@ class MultiGameBetaModel(PaddedLayout, BetaModel):
         rows: dict[str, list[int]] = {}
         for i, k in enumerate(traces.game_keys):
             rows.setdefault(k, []).append(i)
-        self.index = {k: torch.tensor(rows[k], dtype=torch.long) for k in self.parts}
+        dev = self.device = traces.device  # the games' device: every table lives there
+        self.index = {k: torch.tensor(rows[k], dtype=torch.long, device=dev) for k in self.parts}
+        # trace i's row among the parts' tables stacked in part order
+        self._unstack = torch.argsort(torch.cat(list(self.index.values())))
         self.num_traces = len(traces)
         self.num_steps = int(traces.lengths.max())
         self.num_thetas = TH = max(g.num_thetas for g in self.games.values())
         self.share_beta = share_beta
         dtype = self.game.dtype
-        self.log_prior = torch.full((self.num_traces, TH), -math.inf, dtype=dtype)
-        self.beta_r = torch.empty(self.num_traces, dtype=dtype)
+        self.log_prior = torch.full((self.num_traces, TH), -math.inf, dtype=dtype, device=dev)
+        self.beta_r = torch.empty(self.num_traces, dtype=dtype, device=dev)
         for k, part in self.parts.items():
             g = self.games[k]
             self.log_prior[self.index[k], : g.num_thetas] = g.prior.to(dtype).log()
@@ -376,7 +379,8 @@ class MultiGameBetaModel(PaddedLayout, BetaModel):
     @property
     def tracker_ess(self):
         """The tracker's ESS ``[trace, time]`` (NaN where a game runs no tracker)."""
-        out = torch.full((self.num_traces, self.num_steps), math.nan, dtype=self.game.dtype)
+        out = torch.full((self.num_traces, self.num_steps), math.nan, dtype=self.game.dtype,
+                         device=self.device)
         for k, part in self.parts.items():
             ess = getattr(part, "tracker_ess", None)
             if ess is not None:
@@ -385,17 +389,18 @@ class MultiGameBetaModel(PaddedLayout, BetaModel):
 
     def _beta_of(self, beta_trace, k: str):
         if isinstance(beta_trace, torch.Tensor) and beta_trace.dim() == 1:
-            return beta_trace[self.index[k]]
+            return beta_trace.to(self.device)[self.index[k]]
         return beta_trace
 
     def log_lik_table(self, beta_trace, *, seed: int | None = None) -> torch.Tensor:
         """log p(D_i | θ, β) ``[trace, theta]`` (0 past a game's |Θ|): each game's table."""
-        out = torch.zeros(self.num_traces, self.num_thetas, dtype=self.game.dtype)
+        tabs = []
         for k, part in self.parts.items():
             tab = part.log_lik_table(self._beta_of(beta_trace, k), seed=seed)
-            out = out.index_put((self.index[k][:, None], torch.arange(tab.shape[1])[None, :]),
-                                tab.to(out.dtype))
-        return out
+            tabs.append(torch.nn.functional.pad(tab.to(self.game.dtype),
+                                                (0, self.num_thetas - tab.shape[1])))
+        # the games' rows stacked in part order, then put back in the set's trace order
+        return torch.cat(tabs).index_select(0, self._unstack)
 
     def log_marginal(self, table: torch.Tensor) -> torch.Tensor:
         joint = table + self.log_prior.to(table.dtype)
