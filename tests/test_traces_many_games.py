@@ -317,3 +317,19 @@ def test_fit_over_two_tracker_games_on_the_fake_device_matches_the_cpu(two_chefw
     assert (got.beta, got.beta_lo, got.beta_hi) == (ref.beta, ref.beta_lo, ref.beta_hi)
     assert got.theta_posterior.device.type == "cpu"
     assert torch.equal(got.theta_posterior, ref.theta_posterior)
+
+
+def test_tracker_table_over_interleaved_games_follows_the_trace_order(two_chefworlds):
+    # traces of two games interleaved (A B A B A): each trace's row of the summed model's
+    # table is its own, wherever its game's traces sit in the set
+    from pfhdp_torch.inference import TraceSet, build_beta_model, load_dataset
+
+    d, files = two_chefworlds
+    data = load_dataset(files, models_dir=d / "models")
+    ts = data.traces
+    order = [0, 3, 1, 4, 2]
+    mixed = TraceSet([ts.traces[i] for i in order], games=ts.games,
+                     game_keys=[ts.game_keys[i] for i in order], source=ts.source)
+    base = build_beta_model(ts, data.configs).log_lik_table(1.3)
+    got = build_beta_model(mixed, data.configs).log_lik_table(1.3)
+    torch.testing.assert_close(got, base[order])
