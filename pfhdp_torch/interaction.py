@@ -123,30 +123,28 @@ def final_policy(robot: BayesianRobot, belief: torch.Tensor) -> tuple[torch.Tens
         ``(theta_max [batch], policy [batch, state])``.
     """
     game = robot.game
-    E, S, AR = belief.shape[0], game.num_states, game.num_actions_r
+    E, S = belief.shape[0], game.num_states
     theta_max = first_argmax(belief)
     # every state with the E final beliefs as one group, [state, batch, ...], in chunks of
     # states so that the planner's [state, batch, AH, AR, Θ] tensors stay bounded in size
-    per_state = E * game.reward[0].numel()
-    chunk = max(1, min(S, _POLICY_CHUNK // max(1, per_state)))
+    chunk = min(S, policy_chunk_states(game, E))
     policy = torch.empty(E, S, dtype=torch.long, device=belief.device)
     for lo in range(0, S, chunk):
         states = torch.arange(lo, min(S, lo + chunk), device=belief.device)
-        n = states.shape[0]
-        beliefs = belief.unsqueeze(0).expand(n, E, -1)
-        if type(robot).plan_grouped is BayesianRobot.plan_grouped:
-            # W at θ_max only (the planner skips the other θ where it can)
-            w = robot.planner.w_at_theta(states, beliefs, robot._beta_arg(), theta_max)
-        else:  # a robot with its own plan (baselines)
-            w = robot.plan_grouped(states, beliefs).w.gather(
-                -1, theta_max[None, :, None, None].expand(n, E, AR, 1)).squeeze(-1)
-        policy[:, lo:lo + n] = first_argmax(w).T
+        beliefs = belief.unsqueeze(0).expand(states.shape[0], E, -1)
+        policy[:, lo:lo + states.shape[0]] = first_argmax(
+            robot.w_at_theta(states, beliefs, theta_max)).T
     return theta_max, policy
 
 
 #: elements of the planner's largest [state, batch, AH, AR, Θ] tensor per chunk of states
 #: in :func:`final_policy` (16 MiB in float32)
 _POLICY_CHUNK = 1 << 22
+
+
+def policy_chunk_states(game, episodes: int) -> int:
+    """States per chunk of :func:`final_policy` for ``episodes`` final beliefs."""
+    return max(1, _POLICY_CHUNK // max(1, episodes * game.reward[0].numel()))
 
 
 class StepOutput(NamedTuple):

@@ -92,14 +92,6 @@ def _per_belief(game, depth: int) -> float:
     return float(AH * AR * K) ** depth * (AR + TH) * _COPIES
 
 
-def _policy_chunk_states(game, episodes: int) -> int:
-    """States per chunk of the final policy (the rule of ``interaction.final_policy``)."""
-    from .interaction import _POLICY_CHUNK
-
-    per_state = episodes * game.reward[0].numel()
-    return max(1, _POLICY_CHUNK // max(1, per_state))
-
-
 def _itemsize(game) -> int:
     return game.reward.element_size()
 
@@ -130,7 +122,9 @@ def estimate_interaction(game, *, depth_h: int, depth_r: int, num_particles: int
     policy = S * E * _per_belief(game, depth_r)
     # the final policy plans the states in chunks (interaction.final_policy): memory
     # holds one chunk of states at a time, the time covers all of them
-    policy_held = min(S, _policy_chunk_states(game, E)) * E * _per_belief(game, depth_r)
+    from .interaction import policy_chunk_states
+
+    policy_held = min(S, policy_chunk_states(game, E)) * E * _per_belief(game, depth_r)
     d = max(depth_h, depth_r)
     est.add_memory(f"{name['depth']} = {d} with {name['num_particles']} = {N} and "
                    f"{name['seeds']} = {E}", max(robot + human, policy_held) * size)

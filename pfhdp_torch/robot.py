@@ -128,6 +128,17 @@ class BayesianRobot(nn.Module):
         ll = self.human_log_lik(plan, action_r.expand(plan.util.shape[0])[:, None])
         return ActionPlan(plan.util, ll, action_r)
 
+    def w_at_theta(self, state: torch.Tensor, belief: torch.Tensor,
+                   theta: torch.Tensor) -> torch.Tensor:
+        """Wᵈ(s, b_n, a_R, θ_n) with this robot's β_R for N beliefs per state, each at its
+        own θ_n (the final policy, Eq. 18): ``state [G]``, ``belief [G, N, theta]``,
+        ``theta [N]`` → ``[G, N, AR]``. A subclass with its own :meth:`plan_grouped` gets
+        its W gathered at θ_n; this class lets the planner skip the other θ."""
+        if type(self).plan_grouped is BayesianRobot.plan_grouped:
+            return self.planner.w_at_theta(state, belief, self._beta_arg(), theta)
+        w = self.plan_grouped(state, belief).w  # [G, N, AR, Θ]
+        return w.gather(-1, theta[None, :, None, None].expand(*w.shape[:-1], 1)).squeeze(-1)
+
     def act(self, state, belief, plan: BeliefQ | None = None) -> torch.Tensor:
         """a_R = argmax Eq. 4 utility (ties → lowest index), ``[*batch]``."""
         plan = self.plan(state, belief) if plan is None else plan
