@@ -47,9 +47,8 @@ def __getattr__(name: str):
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(_importlib.import_module(f".{mod}", __name__), name)
-    if name != "simulate":  # the function shares its name with its module (see below)
-        globals()[name] = value
+    # ("simulate" never gets here: the property of _Package below answers it)
+    value = globals()[name] = getattr(_importlib.import_module(f".{mod}", __name__), name)
     return value
 
 

@@ -1,5 +1,5 @@
-"""The per-person β fit of the hierarchical prior by empirical Bayes with Laplace
-integration over the people (docs/model.md §7, docs/datasets.md).
+"""The per-person β fit of the hierarchical prior by empirical Bayes, the people
+integrated out by adaptive Gauss–Hermite quadrature (docs/model.md §7, docs/datasets.md).
 
 The model (:class:`~.model.BetaModel`, ``per_person=True``), with b_p = log β_p:
 
@@ -47,11 +47,11 @@ from dataclasses import dataclass
 
 import torch
 
-from .likelihood import group_log_likelihood
 from .model import BetaModel
 
 __all__ = ["PersonLikelihood", "applies", "PopulationFit", "conditional_modes", "fit_population",
-           "person_log_lik", "population_log_marginal"]
+           "population_log_marginal"]
+
 
 def applies(model: BetaModel) -> bool:
     """True where this fit is used: a per-person model on the exact depth-0 likelihood
@@ -64,75 +64,47 @@ def applies(model: BetaModel) -> bool:
 
 
 class PersonLikelihood:
-    """ℓ_p(b_p) for every person as a function of b ``[person]``, with the finite-difference
-    step and tolerances of its floating type.
+    """ℓ_p(b_p) for every person as a function of b ``[person]``, with its derivatives in
+    closed form, on the exact depth-0 path (:func:`applies`) in float64: a maze game is
+    float32, and Newton's method and the central differences over (m, log s) below need the
+    precision, so the per-trace tables are rebuilt in float64 where needed."""
 
-    On the exact depth-0 path the per-trace tables are rebuilt in float64 (a maze game is
-    float32; Newton's method and the central differences below need the precision);
-    otherwise the model's own dtype is used, with steps and tolerances scaled to it.
-    """
+    #: central-difference step in (m, log s); Newton's stopping steps in b and (m, log s)
+    h, tol, outer_tol = 1e-3, 1e-10, 1e-5
+    dtype = torch.float64
+    slack = 4 * torch.finfo(torch.float64).eps  # relative round-off of f
 
     def __init__(self, model: BetaModel):
+        if not applies(model):
+            raise ValueError("PersonLikelihood needs a per-person model on the exact depth-0 "
+                             "likelihood (see hierarchical.applies)")
         self.person_index = model.person_index
         self.num_persons = len(model.person_names)
-        lik = getattr(model, "lik", None)
-        if lik is not None and lik.depth == 0 and lik.dtype != torch.float64:
+        lik = model.lik
+        if lik.dtype != torch.float64:
             from .exact import ExactLikelihood
 
             lik = ExactLikelihood(model.traces, depth=0, dtype=torch.float64)
         theta = model.theta if model.theta_known else None
-        self._analytic = None
-        if lik is not None and lik.depth == 0:  # value and derivatives in one pass
-            self._per_trace = lambda beta: lik.log_marginal(lik.log_lik_table(beta), theta)
-            self._analytic = lambda beta: lik.log_marginal_derivs(beta, theta)
-            self.dtype = lik.dtype
-        else:
-            self._per_trace = lambda beta: group_log_likelihood(model, beta, seed=0)
-            self.dtype = model.game.dtype
-        double = self.dtype == torch.float64
-        self.h = 1e-3 if double else 1e-2  # central-difference step in b and (m, log s)
-        self.tol = 1e-10 if double else 1e-5  # Newton's stopping step in b
-        self.outer_tol = 1e-5 if double else 1e-4  # … and in (m, log s)
-        self.slack = 4 * torch.finfo(self.dtype).eps  # relative round-off of f
+        self._per_trace = lambda beta: lik.log_marginal(lik.log_lik_table(beta), theta)
+        self._analytic = lambda beta: lik.log_marginal_derivs(beta, theta)
+
+    def _per_person(self, per_trace: torch.Tensor) -> torch.Tensor:
+        """Σ over each person's traces, ``[trace]`` → float64 ``[person]`` on the CPU."""
+        out = torch.zeros(self.num_persons, dtype=torch.float64)
+        return out.index_add(0, self.person_index, per_trace.to("cpu", torch.float64))
 
     def __call__(self, b: torch.Tensor) -> torch.Tensor:
         """ℓ_p(b_p) = Σ_{traces of p} log p(D_i | β = e^{b_p}) (θ̂ summed out), float64
-        ``[person]``; ``b`` ``[person]`` (in the autograd graph of ``b``)."""
-        # the likelihood on the traces' device, the people's sums on the CPU
-        per_trace = self._per_trace(b.to(self.dtype).exp()[self.person_index]).to(
-            "cpu", torch.float64)
-        out = torch.zeros(self.num_persons, dtype=torch.float64)
-        return out.index_add(0, self.person_index, per_trace)
-
-    def grad(self, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(ℓ_p(b_p), ℓ_p'(b_p)), each ``[person]``: one backward pass (the people are
-        independent, so the gradient of Σ_p ℓ_p is each person's derivative)."""
-        x = b.detach().clone().requires_grad_(True)
-        ll = self(x)
-        (g,) = torch.autograd.grad(ll.sum(), x)
-        return ll.detach(), g
+        ``[person]``; ``b`` ``[person]``."""
+        return self._per_person(self._per_trace(b.to(self.dtype).exp()[self.person_index]))
 
     def derivs(self, b: torch.Tensor):
-        """(ℓ_p, ℓ_p', ℓ_p'') at ``b`` ``[person]``: in closed form on the exact depth-0
-        path (:meth:`~.exact.ExactLikelihood.log_marginal_derivs`), else ℓ' by autograd
-        and ℓ'' by central differences of ℓ' (error O(h²))."""
-        if self._analytic is not None:
-            with torch.no_grad():
-                parts = self._analytic(b.detach().to(self.dtype).exp()[self.person_index])
-            out = []
-            for x in parts:
-                out.append(torch.zeros(self.num_persons, dtype=torch.float64).index_add(
-                    0, self.person_index, x.double()))
-            return tuple(out)
-        ll, g = self.grad(b)
-        _, gp = self.grad(b + self.h)
-        _, gm = self.grad(b - self.h)
-        return ll, g, (gp - gm) / (2 * self.h)
-
-
-def person_log_lik(model: BetaModel, b: torch.Tensor) -> torch.Tensor:
-    """ℓ_p(b_p) ``[person]`` (float64) for ``b`` ``[person]`` (see :class:`PersonLikelihood`)."""
-    return PersonLikelihood(model)(b)
+        """(ℓ_p, ℓ_p', ℓ_p'') at ``b`` ``[person]``, in closed form
+        (:meth:`~.exact.ExactLikelihood.log_marginal_derivs`)."""
+        with torch.no_grad():
+            parts = self._analytic(b.detach().to(self.dtype).exp()[self.person_index])
+        return tuple(self._per_person(x) for x in parts)
 
 
 def conditional_modes(lik: PersonLikelihood, m: float, s: float, b0: torch.Tensor, *,
@@ -218,7 +190,7 @@ class PopulationFit:
         v: the mode (m̂, log ŝ) ``[2]``; cov: the Laplace covariance of (m, log s) ``[2, 2]``
             (``None`` if the log marginal is not concave there).
         b: b̂_p(m̂, ŝ) ``[person]``; curvature: λ_p = −ℓ_p''(b̂_p) ``[person]``;
-        grad: ℓ_p'(b̂_p) ``[person]``; evaluations: likelihood gradients computed;
+        grad: ℓ_p'(b̂_p) ``[person]``; steps: Newton iterations on (m, log s);
         converged: Newton's method on (m, log s) stopped at a maximum.
     """
 
@@ -247,8 +219,8 @@ class PopulationFit:
 
 
 def fit_population(model: BetaModel, *, steps: int = 30, progress=None) -> PopulationFit:
-    """The mode of p(m, log s | D) (people integrated out by Laplace) by Newton's method
-    with central-difference derivatives, and its Laplace covariance.
+    """The mode of p(m, log s | D) (people integrated out by adaptive Gauss–Hermite) by
+    Newton's method with central-difference derivatives, and its Laplace covariance.
 
     Starts from each person's own mode under the prior N(μ₀, σ₀): m their mean, s their
     spread (at least τ/20)."""
