@@ -109,7 +109,7 @@ def _simulate(args) -> int:
 
     from ._argtypes import SEED_MAX
     from .config import load_model
-    from .outputs import check_output_dir, check_output_file, refuse_clobber
+    from .outputs import check_output_dir, check_output_file, refuse_clobber, write_json
     from .plotting import plot_curves
     from .resources import check_limits, estimate_interaction, tracker_factor
     from .simulate import (
@@ -118,7 +118,6 @@ def _simulate(args) -> int:
         simulate,
         summarize,
         write_csv,
-        write_json,
         write_run,
     )
     from .threads import configure_threads

@@ -31,6 +31,7 @@ from .errors import OutputPathError
 __all__ = [
     "atomic_write",
     "json_bytes",
+    "write_json",
     "check_output_dir",
     "check_output_file",
     "file_mode",
@@ -80,6 +81,12 @@ def json_bytes(obj) -> bytes:
     import json
 
     return (json.dumps(obj, indent=2, ensure_ascii=False) + "\n").encode()
+
+
+def write_json(path: Path, obj) -> None:
+    """Write :func:`json_bytes` of ``obj`` to ``path`` (a writer for :func:`write_outputs`,
+    which makes the write atomic)."""
+    Path(path).write_bytes(json_bytes(obj))
 
 
 def _nearest_existing(path: Path) -> Path:

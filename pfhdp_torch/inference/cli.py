@@ -25,7 +25,6 @@ in ``fit.json`` (``all_optimal``, ``notes``).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import warnings
@@ -134,10 +133,6 @@ def _nonneg_int(text: str) -> int:
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected an integer ≥ 0, got {text!r}")
     return v
-
-
-def _write_json(path: Path, obj) -> None:
-    path.write_text(json.dumps(obj, indent=2) + "\n")
 
 
 def _check_save_model(name: str | None):
@@ -296,7 +291,9 @@ def run(args) -> int:
     summary.update({"traces": files[0] if len(files) == 1 else files,
                     "model_file": (str(cfg.path or cfg.name) if not many else
                                    {k: str(c.path or c.name) for k, c in configs.items()})})
-    outputs = {"fit.json": partial(_write_json, obj=summary)}
+    from ..outputs import write_json
+
+    outputs = {"fit.json": partial(write_json, obj=summary)}
     if args.plot:
         outputs["posterior.png"] = lambda p: result.plot(p)
     fitted = {}
