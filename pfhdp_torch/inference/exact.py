@@ -191,8 +191,8 @@ class ExactLikelihood:
     def _planner_rows(self, bm: torch.Tensor, field: str) -> torch.Tensor:
         """Depth ≥ 1: ``field`` (``"log_pi_h"`` or ``"q"``) of the planner's output at every
         recorded move, ``[move, action_h, theta]`` (−inf past a game's |A_H|, 0 past its
-        |Θ|); one planner call per game and distinct β (one β, or one per person), over the
-        states its moves visit."""
+        |Θ|); one planner call per game, over the distinct states (with one β) or (state, β)
+        pairs (a β per person) that its moves visit."""
         pk = self.packed
         AH = self._valid_a.shape[1]
         dev = self.device
@@ -204,25 +204,24 @@ class ExactLikelihood:
                 continue
             planner = self.planners[k]
             g = planner.game
-            if bm.dim():  # β per move: once per distinct β (e.g. per person) and state
+            if bm.dim():  # β per move (e.g. per person): once per distinct (state, β)
                 vals, which = torch.unique(bm[idx].detach(), return_inverse=True)
-                groups = [(which == j).nonzero().flatten() for j in range(len(vals))]
-            else:
-                groups = [None]
-            for sel in groups:
-                if sel is None:  # one β: evaluate once per visited state
-                    (st, pos), b, mv = self._uniq[gi], bm, idx
-                else:
-                    mv = idx[sel]
-                    st, pos = torch.unique(pk.states[mv], return_inverse=True)
-                    b = bm[mv[0]]  # the group's β (in the autograd graph)
-                # any belief will do: under the exact-path conditions Qᵈ does not depend on it
-                belief = g.prior.to(self.dtype).expand(*st.shape, g.num_thetas)
-                x = getattr(planner.evaluate(st, belief, b), field)  # [*, AH_g, AR_g, Θ_g]
-                x = x[pos, :, pk.actions_r[mv]]  # [m, AH_g, Θ_g]
-                out = out.index_put((mv[:, None, None],
-                                     torch.arange(g.num_actions_h, device=dev)[:, None],
-                                     torch.arange(g.num_thetas, device=dev)[None, :]), x)
+                keys, pos = torch.unique(pk.states[idx] * len(vals) + which,
+                                         return_inverse=True)
+                st = keys // len(vals)
+                # a move of each (state, β) row, for its β in the autograd graph
+                rep = torch.empty(len(keys), dtype=torch.long, device=dev)
+                rep[pos] = torch.arange(len(idx), device=dev)
+                b = bm[idx[rep]]
+            else:  # one β: evaluate once per visited state
+                (st, pos), b = self._uniq[gi], bm
+            # any belief will do: under the exact-path conditions Qᵈ does not depend on it
+            belief = g.prior.to(self.dtype).expand(*st.shape, g.num_thetas)
+            x = getattr(planner.evaluate(st, belief, b), field)  # [*, AH_g, AR_g, Θ_g]
+            x = x[pos, :, pk.actions_r[idx]]  # [m, AH_g, Θ_g]
+            out = out.index_put((idx[:, None, None],
+                                 torch.arange(g.num_actions_h, device=dev)[:, None],
+                                 torch.arange(g.num_thetas, device=dev)[None, :]), x)
         return out
 
     def _log_pi_unique(self, beta: torch.Tensor) -> torch.Tensor:
