@@ -683,12 +683,14 @@ def _check_meta(tid: str, meta: _Meta, TH: int | None, problems: _Problems,
     return theta
 
 
-def _validate_rows(rows: _Rows, cols_all: torch.Tensor, order: torch.Tensor,
-                   lengths: torch.Tensor, thetas: list[int | None], game: CIRLGame,
-                   problems: _Problems) -> None:
+def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | None,
+                   order: torch.Tensor, lengths: torch.Tensor, thetas: list[int | None],
+                   game: CIRLGame, problems: _Problems) -> None:
     """Check the steps of some traces against one game, vectorised over rows (no dense
     transition: T is read from the sparse form). ``order`` ``[n]``: their row indices,
-    trace after trace (each trace's rows in file order); ``lengths`` ``[trace]``.
+    trace after trace (each trace's rows in file order); ``lengths`` ``[trace]``;
+    ``rewards``: every row's recorded reward (NaN where none), float64 ``[row]``, or
+    ``None`` when the file records none.
 
     Each problem is reported at its row's line with the same field and message as a
     row-by-row check would give (docs/traces.md, "Validation").
@@ -716,24 +718,19 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, order: torch.Tensor,
     th = torch.tensor([-1 if t is None else t for t in thetas], dtype=torch.long)[tix]
     bad_rw = torch.zeros(n, dtype=torch.bool)
     bad_b = torch.zeros(n, dtype=torch.bool)
-    pos = None
-    if rows.reward or rows.belief:
-        pos = torch.full((len(rows),), -1, dtype=torch.long)
-        pos[order] = torch.arange(n)  # row → its place in ``order``
-    if rows.reward:
-        has_rw = torch.zeros(len(rows), dtype=torch.bool)
-        has_rw[list(rows.reward)] = True
-        ci = (has_rw[order] & (th >= 0) & in_range).nonzero().flatten()
+    if rewards is not None:
+        got = rewards[order]  # [n], NaN where the row has none
+        ci = (~got.isnan() & (th >= 0) & in_range).nonzero().flatten()
         if len(ci):
             ci = ci[~game.terminal[st[ci]]]
             want = game.reward[st[ci], ah[ci], ar[ci], th[ci]].double()
-            got = torch.tensor([rows.reward[order_l[i]] for i in ci.tolist()],
-                               dtype=torch.float64)
-            bad_rw[ci] = (want - got).abs() > 1e-6 * want.abs().clamp_min(1.0)
-    for i, b in rows.belief.items():
-        j = int(pos[i])
-        if j >= 0 and (len(b) != TH or min(b, default=0) < 0 or abs(sum(b) - 1) > 1e-4):
-            bad_b[j] = True
+            bad_rw[ci] = (want - got[ci]).abs() > 1e-6 * want.abs().clamp_min(1.0)
+    if rows.belief:  # this game's rows only
+        for j, i in enumerate(order_l):
+            b = rows.belief.get(i)
+            if b is not None and (len(b) != TH or min(b, default=0) < 0
+                                  or abs(sum(b) - 1) > 1e-4):
+                bad_b[j] = True
     bad = ~in_range | bad_step | bad_p0 | bad_t | bad_rw | bad_b
     for j in bad.nonzero().flatten().tolist():
         r = rows[order_l[j]]
@@ -834,18 +831,20 @@ def _validate(rows: _Rows, metas: dict, resolve, problems: _Problems,
         key_list.append(key)
     # [row, (state, action_r, action_h, step)] in file order: one tensor for the file
     cols = rows.columns()
+    rw = None
+    if rows.reward:  # every row's recorded reward, NaN where it has none
+        rw = torch.full((len(rows),), math.nan, dtype=torch.float64)
+        rw[list(rows.reward)] = torch.tensor(list(rows.reward.values()), dtype=torch.float64)
     game_of_row = game_of[code[order]]  # [row in ``order``]
     for gi, game in keys.values():
         ks = (game_of == gi).nonzero().flatten()
-        _validate_rows(rows, cols, order[game_of_row == gi], counts[ks],
+        _validate_rows(rows, cols, rw, order[game_of_row == gi], counts[ks],
                        [thetas[k] for k in ks.tolist()], game, problems)
     if problems:
         return []
     by_field = cols[order].T[:3].contiguous()  # [3, row]
     rewards = None
-    if rows.reward:  # a trace has rewards when every one of its rows has one
-        rw = torch.full((len(rows),), math.nan, dtype=torch.float64)
-        rw[list(rows.reward)] = torch.tensor(list(rows.reward.values()), dtype=torch.float64)
+    if rw is not None:  # a trace has rewards when every one of its rows has one
         rewards = rw[order]
         n_rw = torch.zeros(len(tids), dtype=torch.long).index_add_(
             0, code, (~rw.isnan()).long())
