@@ -38,7 +38,7 @@ import torch
 from ..errors import FitError
 from ..game import CIRLGame
 from ..planning import BeliefSpacePlanner, value_iteration
-from .model import BetaModel, PaddedLayout, TrackerSettings
+from .model import BetaModel, PaddedLayout, TrackerSettings, theta_log_marginal, theta_posterior
 from .traces import TraceSet
 
 __all__ = ["ExactBetaModel", "ExactLikelihood", "build_exact_model", "exact_path_applies",
@@ -297,14 +297,11 @@ class ExactLikelihood:
                      ) -> torch.Tensor:
         """log p(D_i | β) ``[trace]``: θ summed out under each game's prior, or at the known
         θ̂_i (``theta [trace]``, with its prior term, as an observed site)."""
-        joint = table + self.log_prior
-        if theta is not None:
-            return joint.gather(-1, theta[:, None]).squeeze(-1)
-        return torch.logsumexp(joint, -1)
+        return theta_log_marginal(table, self.log_prior, theta)
 
     def theta_posterior(self, table: torch.Tensor) -> torch.Tensor:
         """p(θ | D_i, β) ``[trace, theta]``."""
-        return torch.softmax(table + self.log_prior, -1)
+        return theta_posterior(table, self.log_prior)
 
     def all_optimal(self, beta, theta: torch.Tensor | None = None) -> tuple[bool, float]:
         """Is every recorded action optimal at β — Qᵈ of the chosen action within round-off
@@ -405,12 +402,10 @@ class ExactBetaModel(PaddedLayout, BetaModel):
         return self.lik.log_lik_table(beta_trace)
 
     def log_marginal(self, table: torch.Tensor) -> torch.Tensor:
-        return self.lik.log_marginal(table, self.theta if self.theta_known else None)
+        return self.lik.log_marginal(table, self._known_theta)
 
     def theta_posterior(self, table: torch.Tensor) -> torch.Tensor:
-        if self.theta_known:
-            return torch.nn.functional.one_hot(self.theta, self.lik.num_thetas).to(table.dtype)
-        return self.lik.theta_posterior(table)
+        return theta_posterior(table, self.lik.log_prior, self._known_theta)
 
     def all_optimal(self, beta_trace) -> tuple[bool, float]:
         return self.lik.all_optimal(beta_trace, self.theta if self.theta_known else None)

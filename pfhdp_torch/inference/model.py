@@ -42,6 +42,25 @@ if TYPE_CHECKING:  # Pyro and the robot load only where the model is run
 __all__ = ["BetaModel", "MultiGameBetaModel", "TrackerSettings", "human_log_lik"]
 
 
+def theta_log_marginal(table: torch.Tensor, log_prior: torch.Tensor,
+                       theta: torch.Tensor | None = None) -> torch.Tensor:
+    """log p(D_i | β) ``[trace]`` from log p(D_i | θ, β) ``table [trace, theta]`` and the
+    log prior (``[theta]`` or per trace ``[trace, theta]``): θ summed out, or at the known
+    θ̂_i (``theta [trace]``) with its prior term, as an observed site."""
+    joint = table + log_prior.to(table.dtype)
+    if theta is not None:
+        return joint.gather(-1, theta[:, None]).squeeze(-1)
+    return torch.logsumexp(joint, -1)
+
+
+def theta_posterior(table: torch.Tensor, log_prior: torch.Tensor,
+                    theta: torch.Tensor | None = None) -> torch.Tensor:
+    """p(θ | D_i, β) ``[trace, theta]`` (one-hot at the known θ̂_i, ``theta [trace]``)."""
+    if theta is not None:
+        return torch.nn.functional.one_hot(theta, table.shape[-1]).to(table.dtype)
+    return torch.softmax(table + log_prior.to(table.dtype), -1)
+
+
 def human_log_lik(planner: BeliefSpacePlanner, states: torch.Tensor, belief_h: torch.Tensor,
                   actions_r: torch.Tensor, beta) -> torch.Tensor:
     """log π_H(a_H | s, b_H(b_R), a_R, θ; β) (Eq. 1) for every a_H and θ.
@@ -230,16 +249,16 @@ class BetaModel:
     def log_marginal(self, table: torch.Tensor) -> torch.Tensor:
         """log p(D_i | β) from a :meth:`log_lik_table`, ``[trace]`` (θ̂ summed out, or
         fixed where known)."""
-        log_prior = self.game.prior.log().to(table.dtype)
-        if self.theta_known:  # log p(θ̂_i) + log p(D_i | θ̂_i, β), as the observed site
-            return (table + log_prior).gather(-1, self.theta[:, None]).squeeze(-1)
-        return torch.logsumexp(table + log_prior, -1)
+        return theta_log_marginal(table, self.game.prior.log(), self._known_theta)
 
     def theta_posterior(self, table: torch.Tensor) -> torch.Tensor:
         """p(θ̂_i | D_i, β) ``[trace, theta]`` from a :meth:`log_lik_table`."""
-        if self.theta_known:
-            return torch.nn.functional.one_hot(self.theta, self.game.num_thetas).to(table.dtype)
-        return torch.softmax(table + self.game.prior.log(), -1)
+        return theta_posterior(table, self.game.prior.log(), self._known_theta)
+
+    @property
+    def _known_theta(self) -> torch.Tensor | None:
+        """θ̂ per trace where it is known (``theta_known``), else ``None``."""
+        return self.theta if self.theta_known else None
 
     def beta_per_trace(self, latents: dict) -> torch.Tensor:
         """β per trace ``[trace]`` (or the shared 0-d β) from the latent sites' values."""
@@ -403,15 +422,10 @@ class MultiGameBetaModel(PaddedLayout, BetaModel):
         return torch.cat(tabs).index_select(0, self._unstack)
 
     def log_marginal(self, table: torch.Tensor) -> torch.Tensor:
-        joint = table + self.log_prior.to(table.dtype)
-        if self.theta_known:
-            return joint.gather(-1, self.theta[:, None]).squeeze(-1)
-        return torch.logsumexp(joint, -1)
+        return theta_log_marginal(table, self.log_prior, self._known_theta)
 
     def theta_posterior(self, table: torch.Tensor) -> torch.Tensor:
-        if self.theta_known:
-            return torch.nn.functional.one_hot(self.theta, self.num_thetas).to(table.dtype)
-        return torch.softmax(table + self.log_prior.to(table.dtype), -1)
+        return theta_posterior(table, self.log_prior, self._known_theta)
 
     def all_optimal(self, beta_trace) -> tuple[bool, float]:
         """Every game's all-optimal check (``fit._all_optimal``), the fraction over moves."""
