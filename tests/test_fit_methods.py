@@ -97,6 +97,32 @@ def through_tracker():
     return cfg, ts, TrackerSettings(kappa=None, atoms=_atoms())
 
 
+def test_share_beta_per_person_map_takes_the_fixed_randomness_hessian(through_tracker,
+                                                                      monkeypatch):
+    # MAP with a β per person and β_R = β: Adam's mode, then the Laplace Hessian with the
+    # tracker's random numbers held fixed (fit._fixed_hessian, once); a finite fit whose
+    # interval holds its estimate, and the same fit again from the same seed
+    import dataclasses
+
+    from pfhdp_torch.inference import fit as fit_mod
+
+    cfg, ts, st = through_tracker
+    people = TraceSet([dataclasses.replace(t, person=f"p{i % 2}")
+                       for i, t in enumerate(ts.traces)], ts.game)
+    calls = []
+    hessian = fit_mod._fixed_hessian
+    monkeypatch.setattr(fit_mod, "_fixed_hessian",
+                        lambda m, v: calls.append(v) or hessian(m, v))
+    kw = dict(method="map", share_beta=True, per_person=True, num_steps=20, seed=0,
+              tracker=st)
+    fit = fit_beta(people, cfg, **kw)
+    assert len(calls) == 1
+    assert 0 < fit.beta_lo < fit.beta < fit.beta_hi < math.inf
+    assert set(fit.person_beta) == {"p0", "p1"}
+    again = fit_beta(people, cfg, **kw)
+    assert (again.beta, again.beta_lo, again.beta_hi) == (fit.beta, fit.beta_lo, fit.beta_hi)
+
+
 def test_share_beta_map_is_the_mode_through_the_tracker(through_tracker):
     cfg, ts, st = through_tracker
     fit = fit_beta(ts, cfg, method="map", share_beta=True, tracker=st)

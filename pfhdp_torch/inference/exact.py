@@ -340,8 +340,8 @@ class ExactBetaModel(PaddedLayout, BetaModel):
     """The Pyro model of :class:`~.model.BetaModel` on the exact, tracker-free likelihood
     (:class:`ExactLikelihood`); traces may span several games.
 
-    Same latent sites (``beta``, or ``log_beta_loc``/``log_beta_scale``/``log_beta_z`` and
-    the deterministic ``beta`` per person) and the same priors; the likelihood enters as
+    Same latent sites (``beta``, or ``log_beta_loc``/``log_beta_scale``/``log_beta_z`` per
+    person) and the same priors; the likelihood enters as
     one ``pyro.factor`` of Σ_i log p(D_i | β) with θ̂ summed out exactly (or observed), so
     there is nothing to enumerate and the objective is deterministic.
 

@@ -1144,14 +1144,9 @@ def _draw_dict(model: BetaModel, draws_u: torch.Tensor) -> dict:
 
 def _fixed_hessian(model: BetaModel, v: torch.Tensor) -> torch.Tensor:
     """Hessian of log p(v, data) with the tracker's randomness held fixed (shared β)."""
-    gen = model._generation
-
-    def f(x):
-        model._generation = gen  # same tracker seeds on every call
-        return _log_joint(model, x)
-
-    H = _hessian(f, v.detach())
-    model._generation = gen + 1
+    gen = model._generation + 1  # the seed the next fresh call would take, on every call
+    H = _hessian(lambda x: _log_joint(model, x, seed=model.settings.seed + gen), v.detach())
+    model._generation = gen  # later calls go on as after one fresh call
     return H
 
 

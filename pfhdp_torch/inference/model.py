@@ -288,8 +288,9 @@ class BetaModel:
         with pyro.plate("persons", len(self.person_names), dim=-1):
             z = pyro.sample("log_beta_z",
                             dist.Normal(torch.zeros((), dtype=dtype, device=dev), 1.0))
-            beta_p = pyro.deterministic("beta", (m + s * z).exp())
-        return beta_p[self.person_index]  # [trace]
+        # β_p itself is no Pyro site: pyro.deterministic's zero log-density is float32,
+        # which TraceEnum_ELBO refuses to combine with a float64 game's terms
+        return (m + s * z).exp()[self.person_index]  # [trace]
 
     def __call__(self):
         import pyro
