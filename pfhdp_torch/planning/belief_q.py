@@ -42,6 +42,7 @@ import torch
 from .._numerics import tie_tolerance
 from ..errors import PlanningError
 from ..game import CIRLGame
+from .compact import SHIFT_RANGE, CompactTables, compact_loop, split_groups
 from .value_iteration import value_iteration
 
 __all__ = [
@@ -752,7 +753,9 @@ class BeliefSpacePlanner:
     _FUSED_CHUNK = 1 << 21
 
     def _fused_loop(self, state, belief, beta, *, full=None, at=None):
-        """Run :meth:`_fused_chunk` over chunks of groups (depth 1, no autograd).
+        """Depth 1 without autograd for groups of beliefs: the groups whose state compresses
+        well on the compact path (:mod:`.compact`, a constant β), the others (or all) on
+        :meth:`_fused_groups`.
 
         Args:
             state: ``[G]``; belief: ``[G, N, Θ]``; beta: a constant or ``[G]``.
@@ -762,6 +765,40 @@ class BeliefSpacePlanner:
                 chosen [G])`` to write only util and log π_H¹ at one a_R per group (given,
                 or the argmax of util at belief ``act_on`` of the group, Eq. 4).
         """
+        compact = None
+        if self._COMPACT and _is_scalar(beta):
+            compact = self._compact_tables(self._leaf_entry(beta), beta)
+        if compact is None:
+            return self._fused_groups(state, belief, beta, full=full, at=at)
+        states = state.cpu().numpy()
+        mine, rest = split_groups(compact, states)
+        if mine.size:
+            compact_loop(self, compact, state, belief, float(beta), self._FUSED_CHUNK, states,
+                         mine, full=full, at=at)
+        if rest.size == 0:
+            return None
+        if mine.size == 0:
+            return self._fused_groups(state, belief, beta, full=full, at=at)
+        # the other groups on the fused path, then put back in their rows
+        rows = torch.as_tensor(rest, device=state.device)
+        sub = lambda x: torch.empty((rows.numel(),) + x.shape[1:], dtype=x.dtype,  # noqa: E731
+                                    device=x.device)
+        if full is not None:
+            part = tuple(sub(x) for x in full)
+            self._fused_groups(state[rows], belief[rows], beta, full=part)
+            outs = full
+        else:
+            action_r, act_on = at[:2]
+            part = (None if action_r is None else action_r[rows], act_on,
+                    *(sub(x) for x in at[2:]))
+            self._fused_groups(state[rows], belief[rows], beta, at=part)
+            outs, part = at[2:], part[2:]
+        for x, y in zip(outs, part):
+            x.index_copy_(0, rows, y)
+        return None
+
+    def _fused_groups(self, state, belief, beta, *, full=None, at=None):
+        """Run :meth:`_fused_chunk` over chunks of groups (arguments as :meth:`_fused_loop`)."""
         game = self.game
         G, N, TH = belief.shape
         AH, AR, K = game.next_state.shape[1:]
@@ -811,6 +848,31 @@ class BeliefSpacePlanner:
                                out=dst.view(C * AH, TH * N))
             z_rows = torch.add(ws.z_base[:C], a_c)  # rows (c, a_c) of Z_H as [C·AR, ·]
             dst.sub_(zh.view(C * AR, TH * N).index_select(0, z_rows).log_().unsqueeze(1))
+
+    #: whether the fused path takes the compact tables (:mod:`.compact`) when it can
+    _COMPACT = True
+
+    def _compact_tables(self, entry, beta):
+        """The :class:`~pfhdp_torch.planning.compact.CompactTables` of one β (cached with its
+        leaf tables), or ``None`` when β (max Q¹ − min Q¹) is too wide for its fixed shift
+        (``SHIFT_RANGE``) or the game too large to keep them (``_LAZY_TABLE_MAX``)."""
+        key = "compact-" + self.robot_model
+        cache = entry.m_tables
+        if key not in cache:
+            game = self.game
+            w0, r = entry.w, game.reward
+            # Q¹ = r + γ Σ T V⁰ with V⁰ a mean of W⁰ values; Q¹ = 0 at terminal states
+            hi = max(0.0, float(r.max()) + game.gamma * float(w0.max()))
+            lo = min(0.0, float(r.min()) + game.gamma * float(w0.min()))
+            S, AH, AR, K = game.next_state.shape
+            size = S * AH * AR * K * AR * game.num_thetas
+            if (float(beta) * (hi - lo) >= SHIFT_RANGE.get(w0.dtype, 0.0)
+                    or size > self._LAZY_TABLE_MAX):
+                cache[key] = None
+            else:
+                cache[key] = CompactTables(game, entry.log_pi, w0,
+                                           self.robot_model == "soft", hi)
+        return cache[key]
 
     def evaluate_at_action(self, state: torch.Tensor, belief: torch.Tensor,
                            beta: float | torch.Tensor, action_r: torch.Tensor | None = None,

@@ -1,0 +1,170 @@
+"""The compact depth-1 path (pfhdp_torch/planning/compact.py): the fused evaluation over
+the distinct outcomes of each state's joint actions, checked against the naive recursion
+on games with interchangeable actions, where the merging actually happens."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from reference.naive import NaiveGame, random_game_arrays
+from test_planning import ATOL, LAMBDA_R, _cirl, _naive_for, _naive_tables, _random_beliefs
+
+from pfhdp_torch import load_model
+from pfhdp_torch.planning import BeliefSpacePlanner, compact
+from pfhdp_torch.planning.compact import _classes
+
+ROBOT_MODELS = ("soft", "argmax")
+
+
+def _duplicated(arrays: dict) -> dict:
+    """The game with a copy of human action 0 appended (as action AH) and a copy of robot
+    action 1 appended (as action AR): both copies are exact duplicates, so the compact
+    tables merge them (one a' class of 2 at every successor, two a_H per class)."""
+    out = dict(arrays)
+    for key in ("reward", "next_state", "transition"):
+        if key not in arrays:
+            continue
+        x = arrays[key]
+        x = np.concatenate([x, x[:, :1]], axis=1)
+        out[key] = np.concatenate([x, x[:, :, 1:2]], axis=2)
+    return out
+
+
+GAMES = {
+    "deterministic": dict(seed=20, S=4, AH=2, AR=2, TH=3, kind="deterministic"),
+    "stochastic": dict(seed=21, S=3, AH=2, AR=2, TH=3, kind="stochastic"),
+    "terminal": dict(seed=22, S=4, AH=2, AR=3, TH=2, kind="deterministic", terminal=(1,)),
+    "ties": dict(seed=23, S=3, AH=2, AR=3, TH=2, kind="deterministic"),
+}
+
+
+def _with_ties(arrays: dict) -> dict:
+    """Robot actions 1 and 2 the same (and the best) at the last θ, different elsewhere: at
+    the vertex belief on that θ the argmax robot model ties between two *different* a'
+    classes, and the lower index must win (the classes keep their first members' order)."""
+    out = dict(arrays)
+    r = arrays["reward"].copy()
+    r[:, :, 1, -1] = r[:, :, 2, -1] = r[:, :, 1, -1] + 3.0
+    ns = arrays["next_state"].copy()
+    ns[:, :, 2] = ns[:, :, 1]
+    out.update(reward=r, next_state=ns)
+    return out
+
+
+def _pair(name: str):
+    spec = dict(GAMES[name])
+    seed, S, AH, AR, TH = (spec.pop(k) for k in ("seed", "S", "AH", "AR", "TH"))
+    arrays = random_game_arrays(seed, S, AH, AR, TH, **spec)
+    # the duplicate of robot action 1 comes last, so its class's last member is the
+    # highest index: ordering the classes by anything but their first members shows
+    arrays = _duplicated(_with_ties(arrays) if name == "ties" else arrays)
+    return _cirl(arrays), NaiveGame.from_arrays(**arrays)
+
+
+def _spy(monkeypatch) -> list:
+    """Record the groups that each compact_loop call evaluates."""
+    seen = []
+    loop = compact.compact_loop
+
+    def spy(planner, tab, state, belief, beta, budget, states, groups, **kw):
+        seen.append(groups.copy())
+        return loop(planner, tab, state, belief, beta, budget, states, groups, **kw)
+
+    monkeypatch.setattr("pfhdp_torch.planning.belief_q.compact_loop", spy)
+    return seen
+
+
+def test_classes_number_equal_rows_by_first_member():
+    keys = torch.tensor([[[1.0, 2.0], [0.5, 0.0], [1.0, 2.0], [0.5, 0.0], [3.0, 3.0]],
+                         [[7.0, 7.0], [7.0, 7.0], [7.0, 7.0], [7.0, 7.0], [7.0, 7.0]]])
+    local, count = _classes(keys)
+    assert local.tolist() == [[0, 1, 0, 1, 2], [0, 0, 0, 0, 0]]
+    assert count.tolist() == [3, 1]
+
+
+@pytest.mark.parametrize("beta", [1.0, 1.3])
+@pytest.mark.parametrize("budget", [None, 1])
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
+@pytest.mark.parametrize("name", list(GAMES))
+def test_compact_path_matches_naive_on_games_with_duplicate_actions(name, robot_model, budget,
+                                                                    beta, monkeypatch):
+    # Every state on the compact path (COMPACT_FRACTION above any ratio): util and log π_H
+    # at one a_R per group (given, or the argmax at one belief), and the full tables, against
+    # the naive recursion; in one chunk and one group per chunk (budget 1).
+    game, ngame = _pair(name)
+    monkeypatch.setattr(compact, "COMPACT_FRACTION", 10.0)
+    seen = _spy(monkeypatch)
+    planner = BeliefSpacePlanner(game, depth=1, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
+    if budget is not None:
+        planner._FUSED_CHUNK = budget
+    rng = np.random.default_rng(7)
+    G, N, TH = game.num_states, 12, game.num_thetas
+    AH, AR = game.num_actions_h, game.num_actions_r
+    # every state twice, in a shuffled order (the loop sorts the groups by size)
+    state = torch.as_tensor(rng.permutation(np.repeat(np.arange(G), 2)))
+    belief = torch.as_tensor(np.stack([_random_beliefs(rng, N, TH) for _ in range(2 * G)]))
+    naive = _naive_for(planner, ngame, beta)
+    refs = [[_naive_tables(naive, 1, int(state[g]), tuple(belief[g, n].tolist()))
+             for n in range(N)] for g in range(2 * G)]
+    tab = planner._compact_tables(planner._leaf_entry(beta), beta)
+    given = torch.as_tensor(rng.integers(0, AR, 2 * G))
+    for action_r, act_on in ((given, None), (None, N - 1), (None, 2)):
+        out = planner.evaluate_at_action(state, belief, beta, action_r, act_on=act_on)
+        for g in range(2 * G):
+            a = (int(given[g]) if act_on is None
+                 else int(np.argmax(refs[g][act_on]["util"])))
+            assert int(out.action_r[g]) == a
+            for n in range(N):
+                np.testing.assert_allclose(out.util[g, n].numpy(), refs[g][n]["util"],
+                                           rtol=0, atol=ATOL)
+                np.testing.assert_allclose(out.log_pi_h[g, n].numpy(),
+                                           refs[g][n]["log_pi_h"][:, a], rtol=0, atol=ATOL)
+    full = planner.evaluate_grouped(state, belief, beta)
+    for g in range(2 * G):
+        for n in range(N):
+            for field in ("q", "log_pi_h", "w", "util"):
+                np.testing.assert_allclose(getattr(full, field)[g, n].numpy(),
+                                           refs[g][n][field], rtol=0, atol=ATOL,
+                                           err_msg=f"{field} g={g} n={n}")
+    # the compact path ran on every group, and it merged the duplicated actions
+    assert len(seen) == 4 and all(sorted(s.tolist()) == list(range(2 * G)) for s in seen)
+    U, A, P = tab.sizes.T
+    K = game.next_state.shape[-1]
+    assert (A < AR).all() and (U < AH * AR * K).all() and (P < AH * AR).all()
+
+
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
+def test_compact_and_fused_groups_share_one_evaluation(robot_model, monkeypatch):
+    # ChefWorld 4×3: its states compress by different amounts, so one evaluation sends some
+    # groups to the compact path and the others to the fused one; every row must hold its
+    # own group's numbers (the same as with the compact path switched off).
+    game = load_model("chefworld-4x3").build_game(dtype=torch.float64)
+    planner = BeliefSpacePlanner(game, depth=1, robot_model=robot_model)
+    seen = _spy(monkeypatch)
+    rng = np.random.default_rng(3)
+    G, N = 40, 9
+    state = torch.as_tensor(rng.integers(0, game.num_states, G))
+    belief = torch.as_tensor(rng.dirichlet(np.ones(game.num_thetas), size=(G, N)))
+    got = planner.evaluate_at_action(state, belief, 1.0, act_on=0)
+    full = planner.evaluate_grouped(state, belief, 2.0)
+    monkeypatch.setattr(BeliefSpacePlanner, "_COMPACT", False)
+    ref = planner.evaluate_at_action(state, belief, 1.0, act_on=0)
+    ref_full = planner.evaluate_grouped(state, belief, 2.0)
+    assert 0 < seen[0].size < G and 0 < seen[1].size < G
+    assert torch.equal(got.action_r, ref.action_r)
+    torch.testing.assert_close(got.util, ref.util, rtol=0, atol=1e-12)
+    torch.testing.assert_close(got.log_pi_h, ref.log_pi_h, rtol=0, atol=1e-12)
+    for field in ("q", "log_pi_h", "w", "util"):
+        torch.testing.assert_close(getattr(full, field), getattr(ref_full, field), rtol=0,
+                                   atol=1e-12)
+
+
+def test_compact_tables_step_aside_when_the_fixed_shift_could_underflow():
+    # exp(β (Q¹ − h)) needs β (max Q¹ − min Q¹) below the dtype's SHIFT_RANGE; beyond it
+    # the planner keeps the per-column max of the fused path
+    game = load_model("chefworld-4x3").build_game()
+    planner = BeliefSpacePlanner(game, depth=1)
+    assert planner._compact_tables(planner._leaf_entry(1.0), 1.0) is not None
+    assert planner._compact_tables(planner._leaf_entry(1e3), 1e3) is None
