@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_batch.py
 	$(BIN)/python benchmarks/bench_planner.py
 	$(BIN)/python benchmarks/bench_fused.py
+	$(BIN)/python benchmarks/bench_fused.py --against no-compact --episodes 100
 	$(BIN)/python benchmarks/bench_step.py
 	$(BIN)/python benchmarks/bench_threads.py
 

@@ -59,22 +59,34 @@ def _cost_per_episode_step(agents, episodes: int, steps: int) -> float:
 @pytest.mark.parametrize("robot_model", ["soft", "argmax"])
 @pytest.mark.parametrize("model", ["chefworld-4x3", "gridworld-5x5-f3"])
 def test_fused_planner_path_gives_the_unfused_runs(model, robot_model, monkeypatch):
-    # whole float32 runs on real model files (the move after step 10 included): the fused
-    # path (log π_H at a_R only, reused workspaces, lazily filled tables on GridWorld) takes
-    # the same actions as the unfused one and its beliefs agree to float round-off
+    # whole runs on real model files (the move after step 10 included): the fused path (log
+    # π_H at a_R only, reused workspaces, lazily filled tables on GridWorld, the compact
+    # tables on ChefWorld, Eq. 1 shifted by a bound instead of a max) takes the same actions
+    # as the unfused one, in float32 as in float64, and in float64 its beliefs agree to
+    # round-off. (In float32 the tracker's weights amplify round-off by λ_R = 20 per step,
+    # and resample-move decisions near their threshold can go either way: a comparison of
+    # float32 beliefs would test that luck, not the planner.)
     from pfhdp_torch.planning import BeliefSpacePlanner
 
     seeds = [0, 1, 2, 3]
-    fused = simulate(_agents(model, "move", robot_model), steps=12, seeds=seeds)
-    monkeypatch.setattr(BeliefSpacePlanner, "_FUSED", False)
-    unfused = simulate(_agents(model, "move", robot_model), steps=12, seeds=seeds)
-    for name in EXACT:
-        torch.testing.assert_close(getattr(fused, name), getattr(unfused, name), rtol=0, atol=0,
-                                   msg=name)
+    runs = {}
+    for dtype in (torch.float32, torch.float64):
+        for fused in (True, False):
+            monkeypatch.setattr(BeliefSpacePlanner, "_FUSED", fused)
+            cfg = load_model(model)
+            cfg.tracker.rejuvenation, cfg.tracker.num_particles = "move", 24
+            cfg.human.robot_model = robot_model
+            agents = build_agents(cfg, algo="pfhdp", game=cfg.build_game(dtype=dtype))
+            runs[dtype, fused] = simulate(agents, steps=12, seeds=seeds)
+    for dtype in (torch.float32, torch.float64):
+        for name in EXACT:
+            torch.testing.assert_close(getattr(runs[dtype, True], name),
+                                       getattr(runs[dtype, False], name), rtol=0, atol=0,
+                                       msg=f"{name} {dtype}")
     for name in CLOSE:
-        # float32, other orders of float sums over several operations: a few dozen ulps
-        torch.testing.assert_close(getattr(fused, name), getattr(unfused, name), rtol=2e-5,
-                                   atol=2e-5, equal_nan=True, msg=name)
+        torch.testing.assert_close(getattr(runs[torch.float64, True], name),
+                                   getattr(runs[torch.float64, False], name), rtol=1e-9,
+                                   atol=1e-10, equal_nan=True, msg=name)
 
 
 @pytest.mark.parametrize("robot_model", ["soft", "argmax"])
@@ -157,4 +169,10 @@ def test_bench_planner_smoke(capsys):
 def test_bench_fused_smoke(capsys):
     assert run_benchmark("bench_fused", "--smoke") == 0
     out = capsys.readouterr().out
-    assert "chefworld-4x3 E=2: fused" in out and "unfused / fused" in out
+    assert "chefworld-4x3 E=2: default" in out and "unfused / default" in out
+    assert run_benchmark("bench_fused", "--smoke", "--against", "no-compact") == 0
+    out = capsys.readouterr().out
+    assert "no-compact / default" in out
+    # the switches are restored
+    from pfhdp_torch.planning import BeliefSpacePlanner
+    assert BeliefSpacePlanner._FUSED and BeliefSpacePlanner._COMPACT

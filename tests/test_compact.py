@@ -168,3 +168,53 @@ def test_compact_tables_step_aside_when_the_fixed_shift_could_underflow():
     planner = BeliefSpacePlanner(game, depth=1)
     assert planner._compact_tables(planner._leaf_entry(1.0), 1.0) is not None
     assert planner._compact_tables(planner._leaf_entry(1e3), 1e3) is None
+
+
+@pytest.mark.parametrize("robot_model", ROBOT_MODELS)
+@pytest.mark.parametrize("name", ["stochastic", "terminal"])
+def test_q1_shift_bounds_q1_from_above_at_every_belief(name, robot_model):
+    # Eq. 1 runs shifted by h instead of a max per column: h must bound Q¹ from above, per
+    # (s, a_R, θ) column (fused path) and per (s, θ) (compact path), at any belief
+    game, _ = _pair(name)
+    planner = BeliefSpacePlanner(game, depth=1, robot_model=robot_model,
+                                 soft_rationality=LAMBDA_R)
+    h_col, h_state = planner._q1_shift(planner._leaf_entry(1.3), 1.3)
+    rng = np.random.default_rng(11)
+    G, N = game.num_states, 200
+    belief = torch.as_tensor(np.stack([_random_beliefs(rng, N, game.num_thetas)
+                                       for _ in range(G)]))
+    with torch.no_grad():
+        q = planner.evaluate_grouped(torch.arange(G), belief, 1.3).q  # [G, N, AH, AR, Θ]
+    q_max = q.amax(dim=(1, 2))  # [G, AR, Θ]
+    assert (q_max <= h_col + 1e-12).all() and (q_max.amax(1) <= h_state + 1e-12).all()
+    # and it is the bound of the recursion's own terms: at a vertex belief the soft robot
+    # puts almost all its mass on one a', so Q¹ nearly reaches r + γ max W⁰ somewhere
+    assert (h_col - q_max).min() < 0.5
+
+
+def test_shifted_softmax_stays_finite_where_beta_q_would_overflow_float32(monkeypatch):
+    # rewards offset by 40: Q¹ ≈ 400, β Q¹ ≈ 120 > log(float32 max) ≈ 88.7, while the spread
+    # β (h − lower bound) stays small; the shifted Eq. 1 of either path (compact, fused) is
+    # finite and gives the numbers of the max-per-column softmax (SHIFT_RANGE 0: no shift)
+    arrays = _duplicated(random_game_arrays(24, 3, 2, 2, 3))
+    arrays["reward"] = arrays["reward"] + 40.0
+    game = _cirl(arrays).to(dtype=torch.float32)
+    rng = np.random.default_rng(5)
+    state = torch.arange(game.num_states).repeat(3)
+    belief = torch.as_tensor(rng.dirichlet(np.ones(game.num_thetas), size=(len(state), 9)),
+                             dtype=torch.float32)
+    monkeypatch.setattr(compact, "COMPACT_FRACTION", 10.0)
+    got = {}
+    for flag in (True, False):
+        planner = BeliefSpacePlanner(game, depth=1)
+        planner._COMPACT = flag
+        assert planner._q1_shift(planner._leaf_entry(0.3), 0.3) is not None
+        got[flag] = planner.evaluate_at_action(state, belief, 0.3, act_on=0)
+    monkeypatch.setitem(compact.SHIFT_RANGE, torch.float32, 0.0)
+    planner = BeliefSpacePlanner(game, depth=1)
+    assert planner._q1_shift(planner._leaf_entry(0.3), 0.3) is None
+    ref = planner.evaluate_at_action(state, belief, 0.3, act_on=0)
+    for out in got.values():
+        assert torch.isfinite(out.util).all() and torch.isfinite(out.log_pi_h).all()
+        torch.testing.assert_close(out.util, ref.util, rtol=1e-6, atol=0)
+        torch.testing.assert_close(out.log_pi_h, ref.log_pi_h, rtol=0, atol=2e-5)

@@ -805,6 +805,7 @@ class BeliefSpacePlanner:
         L = AH * AR * K * AR
         const = _is_scalar(beta)
         entry = self._leaf_entry(beta) if const else None
+        shift = self._q1_shift(entry, beta) if const else None
         tables = self._wide_tables(entry) if const else None
         aug = self._fused_tables(entry) if const else None
         lazy = self._lazy_fused_tables(entry) if const and aug is None else None
@@ -830,10 +831,11 @@ class BeliefSpacePlanner:
                 out = tuple(x[lo:hi] for x in full)
             else:
                 out = (ws.q[:C], ws.lp[:C], ws.w[:C], at[2][lo:hi])
-            zh = self._fused_chunk(s_c, belief[lo:hi], b_c, m_c, w_c, ws, out,
-                                   normalise=at is None)
+            zx = self._fused_chunk(s_c, belief[lo:hi], b_c, m_c, w_c, ws, out,
+                                   normalise=at is None, shift=shift)
             if at is None:
                 continue
+            zh, x = zx
             action_r, act_on, _, log_pi_at, chosen = at
             if action_r is None:  # the robot's own action at belief act_on (Eq. 4)
                 a_c = first_argmax(out[3][:, :, act_on])
@@ -844,7 +846,7 @@ class BeliefSpacePlanner:
             # [C·AH·AR, Θ·N] (and the rows (c, a_c) of Z_H as [C·AR, Θ·N])
             rows = torch.add(ws.row_base[:C], a_c.view(C, 1)).view(-1)
             dst = log_pi_at[lo:hi].view(C, AH, TH * N)
-            torch.index_select(out[1].view(C * AH * AR, TH * N), 0, rows,
+            torch.index_select(x.view(C * AH * AR, TH * N), 0, rows,
                                out=dst.view(C * AH, TH * N))
             z_rows = torch.add(ws.z_base[:C], a_c)  # rows (c, a_c) of Z_H as [C·AR, ·]
             dst.sub_(zh.view(C * AR, TH * N).index_select(0, z_rows).log_().unsqueeze(1))
@@ -860,19 +862,40 @@ class BeliefSpacePlanner:
         cache = entry.m_tables
         if key not in cache:
             game = self.game
-            w0, r = entry.w, game.reward
-            # Q¹ = r + γ Σ T V⁰ with V⁰ a mean of W⁰ values; Q¹ = 0 at terminal states
-            hi = max(0.0, float(r.max()) + game.gamma * float(w0.max()))
-            lo = min(0.0, float(r.min()) + game.gamma * float(w0.min()))
             S, AH, AR, K = game.next_state.shape
-            size = S * AH * AR * K * AR * game.num_thetas
-            if (float(beta) * (hi - lo) >= SHIFT_RANGE.get(w0.dtype, 0.0)
-                    or size > self._LAZY_TABLE_MAX):
+            h = self._q1_shift(entry, beta)
+            if h is None or S * AH * AR * K * AR * game.num_thetas > self._LAZY_TABLE_MAX:
                 cache[key] = None
             else:
-                cache[key] = CompactTables(game, entry.log_pi, w0,
-                                           self.robot_model == "soft", hi)
+                cache[key] = CompactTables(game, entry.log_pi, entry.w,
+                                           self.robot_model == "soft", h[1])
         return cache[key]
+
+    def _q1_shift(self, entry, beta):
+        """Bounds h ≥ Q¹ for Eq. 1's softmax without a max per column, at one β:
+        ``(h per column [S, AR, Θ], h per state [S, Θ])`` (maxima over a_H, and over a_H
+        and a_R, of r + γ Σ_k T_k max_{a'} W⁰(s'_k, a', θ): V⁰ is a mean of W⁰ values; 0 at
+        terminal states), cached with the leaf tables. Then exp(β (Q¹ − h)) ≤ 1, and no
+        term falls below the smallest normal number while β (h − the matching lower
+        bound) < ``SHIFT_RANGE`` of the dtype everywhere; ``None`` when it does not hold."""
+        cache = entry.m_tables
+        if "shift" not in cache:
+            game = self.game
+            S, AH, AR, K = game.next_state.shape
+            TH = game.num_thetas
+            w0 = entry.w  # [S, AR', Θ]
+            succ = game.next_state.reshape(-1)
+            prob = game.next_prob.unsqueeze(-1)  # [S, AH, AR, K, 1]
+            bound = []
+            for v in (w0.amax(1), w0.amin(1)):  # [S, Θ]
+                q = game.reward + game.gamma * (prob * v[succ].view(S, AH, AR, K, TH)).sum(3)
+                bound.append(q.masked_fill(game.terminal.view(S, 1, 1, 1), 0.0))
+            hi, lo = bound
+            h_col, h_state = hi.amax(1), hi.amax((1, 2))
+            wide = float((h_state - lo.amin((1, 2))).max())
+            ok = float(beta) * wide < SHIFT_RANGE.get(w0.dtype, 0.0)
+            cache["shift"] = (h_col.contiguous(), h_state.contiguous()) if ok else None
+        return cache["shift"]
 
     def evaluate_at_action(self, state: torch.Tensor, belief: torch.Tensor,
                            beta: float | torch.Tensor, action_r: torch.Tensor | None = None,
@@ -979,7 +1002,8 @@ class BeliefSpacePlanner:
                 cache["lazy"] = _LazyRows(rows, aug, game.reward.dtype, game.device)
         return cache["lazy"]
 
-    def _fused_chunk(self, state, belief, beta, m_rows, w_aug, ws, out, normalise=True):
+    def _fused_chunk(self, state, belief, beta, m_rows, w_aug, ws, out, normalise=True,
+                     shift=None):
         """One chunk of :meth:`_level_one_wide` without autograd, in fewer passes over memory
         than :meth:`_wide_chunk` (same numbers up to float round-off), into the reused
         buffers of ``ws`` (:class:`_FusedWorkspace`) and the outputs ``out``:
@@ -991,16 +1015,21 @@ class BeliefSpacePlanner:
             Q¹ = r + γ Σ_k T_k (Σ_{a'} W⁰ e)/(Σ_{a'} e)        (addcdiv when K = 1; Eqs. 3, 7)
           argmax robot model:
             Q¹ = r + γ Σ_k T_k W⁰(s'_j, argmax_{a'} U, θ)                    (Eqs. 3, 4, 7)
-          then
-            x = β (Q¹ − max_{a_H} Q¹),  Z_H = Σ_{a_H} eˣ
+          then, with c = max_{a_H} Q¹ or (``shift``, :meth:`_q1_shift`) the bound c = h of
+          the (s, a_R, θ) column,
+            x = β (Q¹ − c),  Z_H = Σ_{a_H} eˣ
             log π_H¹ = x − log Z_H,  W¹ = Σ_{a_H} eˣ Q¹ / Z_H                     (Eq. 1)
+          (with h, the buffer Q¹ holds Q¹ − h until the end: r − h is a small [C, AH, AR,
+          Θ] table, and two passes — the max and x — fall away)
 
         Args:
             state ``[C']``, belief ``[C', N, Θ]`` (C' ≤ ws.C groups), m_rows ``[C', L + AH·AR,
             Θ]``, w_aug ``[C', J, Θ + 1, AR']``; out: (Q¹, log π_H¹ ``[C', AH, AR, Θ, N]``, W¹
             ``[C', AR, Θ, N]``, util ``[C', AR, N]``).
-            normalise: ``False`` leaves x in place of log π_H¹ and returns ``Z_H [C', 1, AR,
-                Θ, N]`` (log π_H¹ = x − log Z_H, for the rows the caller needs).
+            normalise: ``False`` returns ``(Z_H [C', 1, AR, Θ, N], x [C', AH, AR, Θ, N])``
+                (log π_H¹ = x − log Z_H, for the rows the caller needs) and writes neither Q¹
+                nor log π_H¹ to ``out``.
+            shift: :meth:`_q1_shift`'s bounds, or ``None`` for the max per column.
         """
         game = self.game
         C, N, TH = belief.shape
@@ -1010,6 +1039,9 @@ class BeliefSpacePlanner:
         b_t = belief.transpose(-1, -2)  # [C, Θ, N]
         um = torch.matmul(m_rows, b_t, out=ws.um[:C])  # [C, L + AH·AR, N]
         r = _take(game.reward, state).unsqueeze(-1)  # [C, AH, AR, Θ, 1]
+        if shift is not None:  # h per (s, a_R, θ) column
+            h = _take(shift[0], state).view(C, 1, AR, TH, 1)
+            r = r - h
         if self.robot_model == "argmax":
             # V⁰(s'_j, b'_n, θ) = W⁰(s'_j, a*, θ), a* = argmax_{a'} U (Z > 0 does not move it)
             a_star = _first_argmax_outer(um[:, :L].view(C, J, AR, N)).view(C, J, 1, N)
@@ -1035,18 +1067,27 @@ class BeliefSpacePlanner:
                 vk = torch.div(v[..., :TH, :], v[..., TH:, :], out=ws.vk[:C])  # V⁰
                 vk.mul_(_take(game.next_prob, state)[..., None, None])
                 torch.add(r, vk.sum(3), alpha=game.gamma, out=q)
-        if self._has_terminal:
+        if self._has_terminal:  # Q¹ = 0, and h = 0 there
             q.masked_fill_(_take(game.terminal, state).view(C, 1, 1, 1, 1), 0.0)
-        x = torch.sub(q, torch.amax(q, 1, keepdim=True, out=ws.m2[:C]), out=log_pi)
-        if not (isinstance(beta, float) and beta == 1.0):
-            x.mul_(beta if _is_scalar(beta) else beta.view(C, 1, 1, 1, 1))
+        one = isinstance(beta, float) and beta == 1.0
+        b_ = beta if _is_scalar(beta) else beta.view(C, 1, 1, 1, 1)
+        if shift is None:
+            x = torch.sub(q, torch.amax(q, 1, keepdim=True, out=ws.m2[:C]), out=log_pi)
+            if not one:
+                x.mul_(b_)
+        else:
+            x = q if one else torch.mul(q, b_, out=log_pi)  # β (Q¹ − h)
         ex = torch.exp(x, out=ws.ex[:C])
         zh = torch.sum(ex, 1, keepdim=True, out=ws.zh[:C])  # [C, 1, AR, Θ, N]
-        torch.sum(ex.mul_(q), 1, out=w).div_(zh.squeeze(1))  # W¹
+        torch.sum(ex.mul_(q), 1, out=w).div_(zh.squeeze(1))  # W¹ (− h)
+        if shift is not None:
+            w.add_(h.squeeze(1))
         torch.sum(torch.mul(w, b_t.unsqueeze(1), out=ws.wb[:C]), 2, out=util)
         if not normalise:
-            return zh
-        x.sub_(zh.log_())  # log π_H¹
+            return zh, x
+        torch.sub(x, zh.log_(), out=log_pi)  # log π_H¹
+        if shift is not None:
+            q.add_(h)
         return None
 
     def _close_level_one(self, state, v, beta, const: bool):

@@ -19,10 +19,11 @@ per state and once per β, the groups of *equal numbers* (nothing approximate is
       e_p = exp(β (Q¹_p − h)),   Z_H(a_R) = Σ_p cnt[a_R, p] e_p              (Eq. 1)
       W¹(a_R) = h + Σ_p cnt[a_R, p] e_p (Q¹_p − h) / Z_H(a_R)
 
-  — one batched matmul by the count matrix gives both sums. h bounds Q¹ from above for the
-  whole game (Q¹ ≤ max r + γ max W⁰, and 0 at terminal states), so e_p ≤ 1; the planner
-  takes this path only while β (max Q¹ − min Q¹) < ``SHIFT_RANGE`` of the dtype, so that
-  no e_p falls below the smallest normal number either.
+  — one batched matmul by the count matrix gives both sums. h = h(s, θ) bounds Q¹ from
+  above at every joint action of the state (:meth:`BeliefSpacePlanner._q1_shift`), so
+  e_p ≤ 1; the planner takes this path only while β times the spread of the bounds stays
+  below ``SHIFT_RANGE`` of the dtype, so that no e_p falls below the smallest normal
+  number either.
 
 The inner soft robot is the fused path's (:meth:`BeliefSpacePlanner._fused_chunk`) on
 units × a' classes instead of joint actions × a'. Per belief, ChefWorld 10×6 visits
@@ -39,7 +40,7 @@ import torch
 
 __all__ = ["CompactTables", "SHIFT_RANGE", "compact_loop"]
 
-#: largest β (max Q¹ − min Q¹) for which exp(β (Q¹ − h)) stays a normal number, per dtype
+#: largest β (h − a lower bound of Q¹) for which exp(β (Q¹ − h)) stays a normal number
 SHIFT_RANGE = {torch.float32: 60.0, torch.float64: 500.0}
 
 
@@ -83,17 +84,19 @@ class CompactTables:
     Per state s (padding rows repeat class/unit 0 with count 0):
         m ``[S, U, A, Θ]`` = π̃_u(θ) W⁰(s'_u, a'_c, θ);  z ``[S, U, Θ]`` = π̃_u(θ);
         w ``[S, U, Θ + 1, A]`` = [c · W⁰(s'_u, a'_c, θ) | c] (soft) or W⁰(s'_u, a'_c, θ)
-        ``[S, U, Θ, A]`` (argmax); r ``[S, P, Θ]`` = r(s, a_H, a_R, θ) − h of each class;
+        ``[S, U, Θ, A]`` (argmax); r ``[S, P, Θ]`` = r(s, a_H, a_R, θ) − h(s, θ) of each
+        class (h ``[S, Θ]``, the bound of the module docstring);
         unit ``[S, P, K]``, prob ``[S, P, K]`` (K > 1); cnt ``[S, A_R, P]``;
         cls ``[S, A_H, A_R]``; and on the host (numpy, to plan the chunks) sizes ``[S, 3]``
         = (U_s, A_s, P_s) and filled ``[S]``.
     """
 
-    def __init__(self, game, log_pi: torch.Tensor, w0: torch.Tensor, soft: bool, h: float):
+    def __init__(self, game, log_pi: torch.Tensor, w0: torch.Tensor, soft: bool,
+                 h: torch.Tensor):
         S, AH, AR, TH = log_pi.shape
         K = game.next_state.shape[-1]
         dev, dt = log_pi.device, log_pi.dtype
-        self.game, self.soft, self.h = game, soft, float(h)
+        self.game, self.soft, self.h = game, soft, h  # h [S, Θ]
         self.log_pi, self.w0 = log_pi, w0
         J, P = AH * AR * K, AH * AR
         self.m = torch.empty(S, J, AR, TH, dtype=dt, device=dev)
@@ -152,7 +155,8 @@ class CompactTables:
         ckey = torch.cat([units.to(reward.dtype), prob, reward], -1)
         p_local, p_num = _classes(ckey)  # [n, P]
         cp = _members(p_local, P)  # [n, P] the joint action of each class
-        self.r[st] = reward.gather(1, cp[..., None].expand(n, P, TH)) - self.h
+        self.r[st] = (reward.gather(1, cp[..., None].expand(n, P, TH))
+                      - self.h.index_select(0, st).unsqueeze(1))
         self.unit[st] = units.gather(1, cp[..., None].expand(n, P, K))
         if self.prob is not None:
             self.prob[st] = prob.gather(1, cp[..., None].expand(n, P, K))
@@ -280,7 +284,7 @@ def _chunk(planner, tab: CompactTables, s: torch.Tensor, b: torch.Tensor, beta: 
       soft:   e = exp(λ_R U/Z − max_{a'} λ_R U/Z);  [Σ c W⁰ e | Σ c e] = w e    (bmm)
               V⁰ = (Σ c W⁰ e) / (Σ c e)
       argmax: V⁰ = W⁰(s'_u, a'*, θ),  a'* the first slot maximising U
-        Q¹ − h = r − h + γ Σ_k T_k V⁰(unit_k)              (per class; −h at terminals)
+        Q¹ − h = r − h + γ Σ_k T_k V⁰(unit_k)              (per class; 0 at terminals)
         [Z_H | Σ e (Q¹ − h)] = cnt [e | e (Q¹ − h)],  e = exp(β (Q¹ − h))         (bmm)
         W¹ = h + Σ e (Q¹ − h) / Z_H,  util = Σ_θ b W¹,  log π_H¹ = β (Q¹ − h) − log Z_H
     """
@@ -333,7 +337,8 @@ def _chunk(planner, tab: CompactTables, s: torch.Tensor, b: torch.Tensor, beta: 
         g = g.mul_(tab.prob.index_select(0, s)[:, :P, :, None, None])
         torch.add(r, g.sum(2), alpha=game.gamma, out=q)
     if planner.has_terminal:
-        q.masked_fill_(game.terminal.index_select(0, s).view(C, 1, 1, 1), -tab.h)
+        # Q¹ = 0 there, and so is h
+        q.masked_fill_(game.terminal.index_select(0, s).view(C, 1, 1, 1), 0.0)
     eq = arena(C, P, 2, TH * N)
     e_h = eq[:, :, 0].view(C, P, TH, N)
     if beta == 1.0:
@@ -346,7 +351,8 @@ def _chunk(planner, tab: CompactTables, s: torch.Tensor, b: torch.Tensor, beta: 
     zs = torch.bmm(cnt, eq.view(C, P, 2 * TH * N), out=arena(C, AR, 2 * TH * N))
     zs = zs.view(C, AR, 2, TH, N)
     zh = zs[:, :, 0]
-    w1 = torch.div(zs[:, :, 1], zh, out=arena(C, AR, TH, N)).add_(tab.h)  # W¹
+    h = tab.h.index_select(0, s).view(C, 1, TH, 1)
+    w1 = torch.div(zs[:, :, 1], zh, out=arena(C, AR, TH, N)).add_(h)  # W¹
     util = torch.sum(torch.mul(w1, b_t.unsqueeze(1), out=arena(C, AR, TH, N)), 2,
                      out=arena(C, AR, N))
     cls = tab.cls.index_select(0, s)  # [C, AH, AR]
@@ -359,7 +365,7 @@ def _chunk(planner, tab: CompactTables, s: torch.Tensor, b: torch.Tensor, beta: 
         lp = torch.mul(qg, beta) if beta != 1.0 else qg.clone()
         lp.sub_(zh.log().unsqueeze(1))
         lp_out.index_copy_(0, idx, lp)
-        q_out.index_copy_(0, idx, qg.add_(tab.h))
+        q_out.index_copy_(0, idx, qg.add_(h.unsqueeze(1)))
         w_out.index_copy_(0, idx, w1)
         util_out.index_copy_(0, idx, util)
         return
