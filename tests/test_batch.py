@@ -70,6 +70,8 @@ def test_fused_planner_path_gives_the_unfused_runs(model, robot_model, monkeypat
 
     seeds = [0, 1, 2, 3]
     runs = {}
+    # the compact tables at this small batch too (4 episodes × 25 beliefs)
+    monkeypatch.setattr(BeliefSpacePlanner, "_COMPACT_MIN_BELIEFS", 0)
     for dtype in (torch.float32, torch.float64):
         for fused in (True, False):
             monkeypatch.setattr(BeliefSpacePlanner, "_FUSED", fused)

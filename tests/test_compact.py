@@ -62,6 +62,12 @@ def _pair(name: str):
     return _cirl(arrays), NaiveGame.from_arrays(**arrays)
 
 
+@pytest.fixture(autouse=True)
+def _compact_at_any_size(monkeypatch):
+    """The compact path from one belief on (the library takes it from 512 per evaluation)."""
+    monkeypatch.setattr(BeliefSpacePlanner, "_COMPACT_MIN_BELIEFS", 0)
+
+
 def _spy(monkeypatch) -> list:
     """Record the groups that each compact_loop call evaluates."""
     seen = []
@@ -159,6 +165,20 @@ def test_compact_and_fused_groups_share_one_evaluation(robot_model, monkeypatch)
     for field in ("q", "log_pi_h", "w", "util"):
         torch.testing.assert_close(getattr(full, field), getattr(ref_full, field), rtol=0,
                                    atol=1e-12)
+
+
+def test_small_evaluations_stay_on_the_fused_path(monkeypatch):
+    # below _COMPACT_MIN_BELIEFS beliefs per evaluation (one episode) the compact chunk's
+    # extra operations do not pay: the fused path runs alone
+    monkeypatch.setattr(BeliefSpacePlanner, "_COMPACT_MIN_BELIEFS", 512)
+    game = load_model("chefworld-4x3").build_game()
+    planner = BeliefSpacePlanner(game, depth=1)
+    seen = _spy(monkeypatch)
+    belief = torch.full((6, 101, game.num_thetas), 1.0 / game.num_thetas)  # 606 beliefs
+    planner.evaluate_at_action(torch.zeros(6, dtype=torch.long) + 40, belief, 1.0, act_on=0)
+    assert seen and seen[0].size == 6
+    planner.evaluate_at_action(torch.tensor([40]), belief[:1], 1.0, act_on=0)
+    assert len(seen) == 1
 
 
 def test_compact_tables_step_aside_when_the_fixed_shift_could_underflow():

@@ -766,7 +766,8 @@ class BeliefSpacePlanner:
                 or the argmax of util at belief ``act_on`` of the group, Eq. 4).
         """
         compact = None
-        if self._COMPACT and _is_scalar(beta):
+        if self._COMPACT and _is_scalar(beta) and belief.shape[0] * belief.shape[1] >= (
+                self._COMPACT_MIN_BELIEFS):
             compact = self._compact_tables(self._leaf_entry(beta), beta)
         if compact is None:
             return self._fused_groups(state, belief, beta, full=full, at=at)
@@ -853,6 +854,9 @@ class BeliefSpacePlanner:
 
     #: whether the fused path takes the compact tables (:mod:`.compact`) when it can
     _COMPACT = True
+    #: ... from this many beliefs per evaluation on: below it (one episode's particle set)
+    #: the compact chunk's extra operations cost more than they save (chosen by measurement)
+    _COMPACT_MIN_BELIEFS = 512
 
     def _compact_tables(self, entry, beta):
         """The :class:`~pfhdp_torch.planning.compact.CompactTables` of one β (cached with its
