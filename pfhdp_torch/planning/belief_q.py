@@ -888,15 +888,20 @@ class BeliefSpacePlanner:
             S, AH, AR, K = game.next_state.shape
             TH = game.num_thetas
             w0 = entry.w  # [S, AR', Θ]
-            succ = game.next_state.reshape(-1)
-            prob = game.next_prob.unsqueeze(-1)  # [S, AH, AR, K, 1]
-            bound = []
-            for v in (w0.amax(1), w0.amin(1)):  # [S, Θ]
-                q = game.reward + game.gamma * (prob * v[succ].view(S, AH, AR, K, TH)).sum(3)
-                bound.append(q.masked_fill(game.terminal.view(S, 1, 1, 1), 0.0))
-            hi, lo = bound
-            h_col, h_state = hi.amax(1), hi.amax((1, 2))
-            wide = float((h_state - lo.amin((1, 2))).max())
+            v_hi, v_lo = w0.amax(1), w0.amin(1)  # [S, Θ]
+            h_col = torch.empty(S, AR, TH, dtype=w0.dtype, device=w0.device)
+            l_state = torch.empty(S, TH, dtype=w0.dtype, device=w0.device)
+            for lo in range(0, S, 1024):  # in blocks of states: [1024, AH, AR, K, Θ] at most
+                sl = slice(lo, min(S, lo + 1024))
+                succ = game.next_state[sl].reshape(-1)
+                prob = game.next_prob[sl].unsqueeze(-1)  # [·, AH, AR, K, 1]
+                term = game.terminal[sl].view(-1, 1, 1, 1)
+                for v, out in ((v_hi, h_col), (v_lo, l_state)):
+                    q = (prob * v[succ].view(-1, AH, AR, K, TH)).sum(3)
+                    q = (game.reward[sl] + game.gamma * q).masked_fill(term, 0.0)
+                    out[sl] = q.amax(1) if out is h_col else q.amin((1, 2))
+            h_state = h_col.amax(1)
+            wide = float((h_state - l_state).max())
             ok = float(beta) * wide < SHIFT_RANGE.get(w0.dtype, 0.0)
             cache["shift"] = (h_col.contiguous(), h_state.contiguous()) if ok else None
         return cache["shift"]

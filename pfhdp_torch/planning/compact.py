@@ -109,11 +109,26 @@ class CompactTables:
         self.cls = torch.empty(S, AH, AR, dtype=torch.long, device=dev)
         self.sizes = np.zeros((S, 3), dtype=np.int64)
         self.filled = np.zeros(S, dtype=bool)
-        # a' classes of every state: the representative a' per slot and its count
-        a_local, self.a_num = _classes(w0)  # [S, AR], [S]
-        self.a_rep = _members(a_local, AR)  # [S, AR]
-        self.a_cnt = torch.zeros(S, AR, dtype=dt, device=dev).scatter_add_(
-            1, a_local, torch.ones(S, AR, dtype=dt, device=dev))
+        # a' classes per successor state, filled as successors come up: the representative
+        # a' per slot, its count, and the number of classes
+        self.a_rep = torch.zeros(S, AR, dtype=torch.long, device=dev)
+        self.a_cnt = torch.zeros(S, AR, dtype=dt, device=dev)
+        self.a_num = torch.zeros(S, dtype=torch.long, device=dev)
+        self.a_done = np.zeros(S, dtype=bool)
+
+    def _successor_classes(self, succ: torch.Tensor) -> None:
+        """Fill the a' classes of the successor states ``succ`` not filled yet."""
+        host = succ.cpu().numpy().reshape(-1)
+        todo = np.unique(host[~self.a_done[host]])
+        if todo.size == 0:
+            return
+        st = torch.as_tensor(todo, device=self.w0.device)
+        local, num = _classes(self.w0.index_select(0, st))  # [n, AR], [n]
+        self.a_rep[st] = _members(local, local.shape[1])
+        ones = torch.ones(local.shape, dtype=self.a_cnt.dtype, device=st.device)
+        self.a_cnt[st] = torch.zeros_like(ones).scatter_add_(1, local, ones)
+        self.a_num[st] = num
+        self.a_done[todo] = True
 
     def ensure(self, states: np.ndarray) -> None:
         """Build the tables of the ``states`` (host int array) not built yet."""
@@ -137,6 +152,7 @@ class CompactTables:
         u_local, u_num = _classes(ukey)  # [n, J]
         first = _members(u_local, J)  # flat (a_H, a_R, k) of each unit's first member
         succ = nxt.view(n, J).gather(1, first)  # [n, J] s'_u
+        self._successor_classes(succ)
         pi_u = pis.view(n, P, TH).gather(1, (first // K)[..., None].expand(n, J, TH))
         rep = self.a_rep[succ]  # [n, J, AR] representative a' per slot of s'_u
         w_u = self.w0[succ[..., None], rep]  # [n, J, AR, TH] W⁰(s'_u, a'_c, θ)
