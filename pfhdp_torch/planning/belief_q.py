@@ -846,11 +846,11 @@ class BeliefSpacePlanner:
             # log π_H¹ = x − log Z_H at the rows (c, a_H, a_R = a_c) of x viewed as
             # [C·AH·AR, Θ·N] (and the rows (c, a_c) of Z_H as [C·AR, Θ·N])
             rows = torch.add(ws.row_base[:C], a_c.view(C, 1)).view(-1)
-            dst = log_pi_at[lo:hi].view(C, AH, TH * N)
-            torch.index_select(x.view(C * AH * AR, TH * N), 0, rows,
-                               out=dst.view(C * AH, TH * N))
+            x_at = ws.ex[:C].view(-1)[:C * AH * TH * N].view(C * AH, TH * N)  # eˣ is spent
+            torch.index_select(x.view(C * AH * AR, TH * N), 0, rows, out=x_at)
             z_rows = torch.add(ws.z_base[:C], a_c)  # rows (c, a_c) of Z_H as [C·AR, ·]
-            dst.sub_(zh.view(C * AR, TH * N).index_select(0, z_rows).log_().unsqueeze(1))
+            log_z = zh.view(C * AR, TH * N).index_select(0, z_rows).log_()
+            torch.sub(x_at.view(C, AH, TH, N), log_z.view(C, 1, TH, N), out=log_pi_at[lo:hi])
 
     #: whether the fused path takes the compact tables (:mod:`.compact`) when it can
     _COMPACT = True
@@ -946,7 +946,11 @@ class BeliefSpacePlanner:
             game = self.game
             AH, AR = game.num_actions_h, game.num_actions_r
             util = torch.empty(G, AR, N, dtype=belief.dtype, device=dev)
-            log_pi_at = torch.empty(G, AH, TH, N, dtype=belief.dtype, device=dev)
+            # [G, AH, Θ, N] stored belief-major ([N, G, AH, Θ]): the tracker keeps log π_H per
+            # particle in that layout, so the chunks write it there (a strided write in
+            # cache) instead of a transposing copy of the whole tensor afterwards
+            log_pi_at = torch.empty(N, G, AH, TH, dtype=belief.dtype,
+                                    device=dev).permute(1, 2, 3, 0)
             chosen = torch.empty(G, dtype=torch.long, device=dev)
             if isinstance(beta, torch.Tensor) and beta.dim() == 1:
                 beta = beta.expand(G)
