@@ -181,6 +181,17 @@ def test_small_evaluations_stay_on_the_fused_path(monkeypatch):
     assert len(seen) == 1
 
 
+def test_games_with_few_compressible_states_keep_the_fused_path(monkeypatch):
+    # GridWorld 5 × 5: about a sixth of its states compress (corners, walls), too few to pay
+    # for the tables' upkeep at the default share; ChefWorld 4 × 3 (about 70 %) takes them
+    grid = BeliefSpacePlanner(load_model("gridworld-5x5-f3").build_game(), depth=1)
+    chef = BeliefSpacePlanner(load_model("chefworld-4x3").build_game(), depth=1)
+    assert grid._compact_tables(grid._leaf_entry(1.0), 1.0) is None
+    assert chef._compact_tables(chef._leaf_entry(1.0), 1.0) is not None
+    monkeypatch.setattr(BeliefSpacePlanner, "_COMPACT_MIN_SHARE", 0.1)
+    assert grid._compact_tables(grid._leaf_entry(2.0), 2.0) is not None
+
+
 def test_compact_tables_step_aside_when_the_fixed_shift_could_underflow():
     # exp(β (Q¹ − h)) needs β (max Q¹ − min Q¹) below the dtype's SHIFT_RANGE; beyond it
     # the planner keeps the per-column max of the fused path

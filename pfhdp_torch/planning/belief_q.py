@@ -37,6 +37,7 @@ import math
 import threading
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from .._numerics import tie_tolerance
@@ -857,11 +858,16 @@ class BeliefSpacePlanner:
     #: ... from this many beliefs per evaluation on: below it (one episode's particle set)
     #: the compact chunk's extra operations cost more than they save (chosen by measurement)
     _COMPACT_MIN_BELIEFS = 512
+    #: ... in games where at least this share of the states compress (below it the tables'
+    #: upkeep costs more than the few compressible states save: GridWorld 9 × 9, 8 %, ran
+    #: 8 % slower at 10 episodes with them; ChefWorld 10 × 6 has 88 %)
+    _COMPACT_MIN_SHARE = 0.25
 
     def _compact_tables(self, entry, beta):
         """The :class:`~pfhdp_torch.planning.compact.CompactTables` of one β (cached with its
-        leaf tables), or ``None`` when β (max Q¹ − min Q¹) is too wide for its fixed shift
-        (``SHIFT_RANGE``) or the game too large to keep them (``_LAZY_TABLE_MAX``)."""
+        leaf tables), or ``None`` when the bounds of :meth:`_q1_shift` are too wide, the game
+        too large to keep them (``_LAZY_TABLE_MAX``) or too few of its states compress
+        (``_COMPACT_MIN_SHARE``)."""
         key = "compact-" + self.robot_model
         cache = entry.m_tables
         if key not in cache:
@@ -871,8 +877,12 @@ class BeliefSpacePlanner:
             if h is None or S * AH * AR * K * AR * game.num_thetas > self._LAZY_TABLE_MAX:
                 cache[key] = None
             else:
-                cache[key] = CompactTables(game, entry.log_pi, entry.w,
-                                           self.robot_model == "soft", h[1])
+                tab = CompactTables(game, entry.log_pi, entry.w,
+                                    self.robot_model == "soft", h[1])
+                # worth it only where enough states compress: judged on every S/64-th state
+                sample = np.arange(0, S, max(1, S // 64))
+                mine, _ = split_groups(tab, sample)
+                cache[key] = tab if mine.size >= self._COMPACT_MIN_SHARE * sample.size else None
         return cache[key]
 
     def _q1_shift(self, entry, beta):
