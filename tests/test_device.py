@@ -188,6 +188,39 @@ def test_every_device_path_on_a_machine_without_a_gpu(model, algo, tracker):
         assert _fields(back)[k].device.type == "cpu" and _same_bits(v, _fields(back)[k]), k
 
 
+def test_compact_planner_path_on_the_fake_device(monkeypatch):
+    """The compact depth-1 path (forced on at this small batch) keeps its tables on the
+    game's device and only its chunk plan on the host: the fake-device run gives the CPU
+    run's results bit for bit, and every tensor the agents hold is on the fake device."""
+    from pfhdp_torch.planning import BeliefSpacePlanner, belief_q
+
+    monkeypatch.setattr(BeliefSpacePlanner, "_COMPACT_MIN_BELIEFS", 0)
+    ran = []
+    loop = belief_q.compact_loop
+
+    def spy(*args, **kwargs):
+        ran.append(args[3].device)
+        return loop(*args, **kwargs)
+
+    monkeypatch.setattr(belief_q, "compact_loop", spy)
+    cfg = _cfg("chefworld-4x3")
+    _, ref = _run(cfg, "pfhdp", None)
+    game = cfg.build_game(device="cpu")
+    with FactoryAudit() as audit:
+        simulate(build_agents(cfg, algo="pfhdp", game=game), steps=STEPS, seeds=SEEDS)
+    assert audit.missing == [], "factory calls without device=:\n" + audit.report
+    with FakeDevice():
+        agents = build_agents(cfg, algo="pfhdp", game=game.to(FAKE))
+        fake = simulate(agents, steps=STEPS, seeds=SEEDS)
+        off = [p for p, t in tensors_of(agents, "agents")
+               if t.device != FAKE and ".meta[" not in p]
+        back = fake.cpu()
+    assert FAKE in ran, ran
+    assert off == [], off[:10]
+    for k, v in _fields(ref).items():
+        assert _same_bits(v, _fields(back)[k]), k
+
+
 def test_atom_prior_draws_on_the_fake_device():
     """The tracker's finite (atom) prior of the exact checks draws on the CPU and moves."""
     cfg = _cfg("chefworld-4x3", rejuvenation="none")
