@@ -40,9 +40,9 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from .._numerics import tie_tolerance
 from ..errors import PlanningError
 from ..game import CIRLGame
+from ._common import first_argmax, first_argmax_outer, scaled_pi
 from .compact import SHIFT_RANGE, CompactTables, compact_loop, split_groups
 from .value_iteration import value_iteration
 
@@ -104,17 +104,6 @@ class BeliefQ(NamedTuple):
     util: torch.Tensor
 
 
-def first_argmax(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
-    """argmax over ``dim`` breaking (numerical) ties to the lowest index.
-
-    Entries within ``16 · eps · max(1, |max|)`` of the maximum count as ties, so that
-    mathematically equal utilities computed in a different order give the same action.
-    """
-    m = x.amax(dim, keepdim=True)
-    thresh = m - tie_tolerance(m)
-    return (x >= thresh).view(torch.uint8).argmax(dim)
-
-
 def _m_transposed(pi0: torch.Tensor, w_n: torch.Tensor, inner: bool) -> torch.Tensor:
     """Mᵀ with M = π_H⁰(a_H|s,a_R,θ) W⁰(s'_k, a_R', θ) (see BeliefSpacePlanner._level_one).
 
@@ -131,22 +120,13 @@ def _m_transposed(pi0: torch.Tensor, w_n: torch.Tensor, inner: bool) -> torch.Te
     return m.reshape(*m.shape[:-5], -1, m.shape[-1]).transpose(-1, -2)
 
 
-def _scaled_pi(log_pi: torch.Tensor) -> torch.Tensor:
-    """π_H⁰ / max_θ π_H⁰ per (a_H, a_R): ``log_pi [..., Θ]`` → ``[..., Θ]`` with max 1 over θ.
-
-    A positive factor per (a_H, a_R) cancels in the normalised utility of
-    :meth:`BeliefSpacePlanner._level_one`; scaling it out keeps Z away from underflow
-    exactly as :func:`bayes_update` does (it subtracts the same max over θ)."""
-    return (log_pi - log_pi.amax(-1, keepdim=True).detach()).exp()
-
-
 def _m_soft_transposed(pi_s: torch.Tensor, w_n: torch.Tensor) -> torch.Tensor:
     """[M | π̃]ᵀ for the soft robot model: M[a_H, a_R, k, a_R', θ] = π̃(a_H|s,a_R,θ) W⁰(s'_k, a_R', θ)
     followed by the AH·AR columns π̃(a_H|s,a_R,θ), so that one matmul with the beliefs
     gives both Z·util and Z (Z = Σ_θ b(θ) π̃(a_H|s,a_R,θ)).
 
     Args:
-        pi_s: :func:`_scaled_pi` of π_H⁰, ``[*G, AH, AR, Θ]``; w_n: W⁰ at the successors,
+        pi_s: :func:`scaled_pi` of π_H⁰, ``[*G, AH, AR, Θ]``; w_n: W⁰ at the successors,
             ``[*G, AH, AR, K, AR', Θ]``.
     Returns:
         ``[*G, Θ, AR'·AH·AR·K + AH·AR]``; the M columns in the order (a_R', a_H, a_R, k), so
@@ -162,7 +142,7 @@ def _m_wide(pi_s: torch.Tensor, w_n: torch.Tensor) -> tuple[torch.Tensor, torch.
     """The tables of the wide depth-1 path (:meth:`BeliefSpacePlanner._level_one_wide`).
 
     Args:
-        pi_s: π̃ = :func:`_scaled_pi` of π_H⁰, ``[*G, AH, AR, Θ]``; w_n: W⁰ at the
+        pi_s: π̃ = :func:`scaled_pi` of π_H⁰, ``[*G, AH, AR, Θ]``; w_n: W⁰ at the
             successors, ``[*G, AH, AR, K, AR', Θ]``.
     Returns:
         ``[M | π̃]`` ``[*G, AH·AR·K·AR' + AH·AR, Θ]`` with M[(a_H, a_R, k, a'), θ] =
@@ -175,19 +155,6 @@ def _m_wide(pi_s: torch.Tensor, w_n: torch.Tensor) -> tuple[torch.Tensor, torch.
     z = pi_s.reshape(*g, -1, th)
     w_t = w_n.transpose(-1, -2).reshape(*g, -1, th, w_n.shape[-2])
     return torch.cat([m, z], -2).contiguous(), w_t.contiguous()
-
-
-def _first_argmax_outer(x: torch.Tensor) -> torch.Tensor:
-    """:func:`first_argmax` over dim −2 of ``x [..., n, L]``, written as elementwise ops over
-    the contiguous last dim (torch's argmax over an outer dim is not vectorised)."""
-    m = x.amax(-2, keepdim=True)
-    ok = x >= m - tie_tolerance(m)  # [..., n, L]
-    n = x.shape[-2]
-    if n > 255:
-        return first_argmax(x.transpose(-1, -2))
-    # the lowest index among the (near-)maxima wins: score n − a for index a, take the max
-    score = torch.arange(n, 0, -1, dtype=torch.uint8, device=x.device).unsqueeze(-1)  # [n, 1]
-    return n - (ok.view(torch.uint8) * score).amax(-2).long()
 
 
 def bayes_update(
@@ -336,7 +303,7 @@ class BeliefSpacePlanner:
                 cache[key] = None
             else:
                 w_n = entry.w_flat.view(S, -1, TH)[game.next_state]  # [S, AH, AR, K, AR', Θ]
-                cache[key] = build(_scaled_pi(entry.log_pi), w_n)
+                cache[key] = build(scaled_pi(entry.log_pi), w_n)
         return cache[key]
 
     def _soft_tables(self, entry):
@@ -457,7 +424,7 @@ class BeliefSpacePlanner:
             a_star = first_argmax(util_succ.view(*belief.shape[:-1], AH, AR, K, A2))
         else:
             util_succ = util_succ.view(*belief.shape[:-1], A2, AH * AR * K)
-            a_star = _first_argmax_outer(util_succ).view(*belief.shape[:-1], AH, AR, K)
+            a_star = first_argmax_outer(util_succ).view(*belief.shape[:-1], AH, AR, K)
         if const:  # V⁰(s', b', θ) = W⁰(s', a*, θ): rows of the flattened table
             rows = _take(self._succ_rows, state).unsqueeze(-4) + a_star  # [*G, N, AH, AR, K]
             v = _take(w_flat, rows)  # [*G, N, AH, AR, K, Θ]
@@ -475,7 +442,7 @@ class BeliefSpacePlanner:
                                  = [b @ M](a_R', a_H, a_R, k) / Z(a_H, a_R),
             Z(a_H, a_R) = Σ_θ b(θ) π̃(a_H | s, a_R, θ) > 0,
 
-        with π̃ = π_H⁰ up to a positive factor per (a_H, a_R) (:func:`_scaled_pi`). A softmax,
+        with π̃ = π_H⁰ up to a positive factor per (a_H, a_R) (:func:`scaled_pi`). A softmax,
         unlike an argmax, needs the normalised utility, so Z is divided back; one matmul of
         ``belief [*G, N, Θ]`` with ``[M | π̃]ᵀ [*G, Θ, L + AH·AR]`` gives both. Then
         V⁰(s'_k, b', θ) = Σ_{a'} softmax(λ_R · util)(a') W⁰(s'_k, a', θ), one batched
@@ -496,12 +463,12 @@ class BeliefSpacePlanner:
                 m_t, w_n = _take(tables[0], state), _take(tables[1], state)
             else:
                 w_n = _take(entry.w_flat.view(game.num_states, -1, TH), nxt)
-                m_t = _m_soft_transposed(_scaled_pi(_take(entry.log_pi, state)), w_n)
+                m_t = _m_soft_transposed(scaled_pi(_take(entry.log_pi, state)), w_n)
         else:
             log_pi0 = self._leaf(state, beta)[1].squeeze(-4)  # [*G, AH, AR, Θ]
             beta_succ = beta[..., None, None, None].expand(nxt.shape)
             w_n = self._leaf(nxt, beta_succ, need_q=False)[2].squeeze(-3)  # [*G,AH,AR,K,AR',Θ]
-            m_t = _m_soft_transposed(_scaled_pi(log_pi0), w_n)
+            m_t = _m_soft_transposed(scaled_pi(log_pi0), w_n)
         few = belief.shape[-2] <= 4  # tiny matrices: broadcast products beat batched matmuls
         if few:
             um = (belief.unsqueeze(-1) * m_t.unsqueeze(-3)).sum(-2)  # [*G, N, L + AH·AR]
@@ -682,7 +649,7 @@ class BeliefSpacePlanner:
             log_pi0 = self._leaf(state, beta)[1].squeeze(-4)  # [C, AH, AR, Θ]
             beta_succ = beta[..., None, None, None].expand(nxt.shape)
             w_n = self._leaf(nxt, beta_succ, need_q=False)[2].squeeze(-3)
-        return _m_wide(_scaled_pi(log_pi0), w_n)
+        return _m_wide(scaled_pi(log_pi0), w_n)
 
     def _next_robot(self, m_rows, b_t, soft: bool) -> torch.Tensor:
         """The human's model of the robot's next action at every successor s'_j and updated
@@ -694,7 +661,7 @@ class BeliefSpacePlanner:
         L = AH * AR * K * AR
         if not soft:
             um = m_rows[:, :L] @ b_t  # [C, L, N]: Z > 0 does not move the argmax
-            return _first_argmax_outer(um.view(-1, AR, N)).view(C, -1, N)
+            return first_argmax_outer(um.view(-1, AR, N)).view(C, -1, N)
         um = m_rows @ b_t  # [C, L + AH·AR, N]
         z = um[:, L:].clamp_min(torch.finfo(um.dtype).tiny).view(C, AH, AR, 1, 1, N)
         # λ_R · util(s'_j, b', a') = U · (λ_R / Z): one pass over U
@@ -1067,7 +1034,7 @@ class BeliefSpacePlanner:
             r = r - h
         if self.robot_model == "argmax":
             # V⁰(s'_j, b'_n, θ) = W⁰(s'_j, a*, θ), a* = argmax_{a'} U (Z > 0 does not move it)
-            a_star = _first_argmax_outer(um[:, :L].view(C, J, AR, N)).view(C, J, 1, N)
+            a_star = first_argmax_outer(um[:, :L].view(C, J, AR, N)).view(C, J, 1, N)
             v = w_aug[:, :, :TH].gather(-1, a_star.expand(C, J, TH, N))  # [C, J, Θ, N]
             v = v.view(C, AH, AR, K, TH, N)
             if K == 1:

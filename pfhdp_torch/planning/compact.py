@@ -38,6 +38,8 @@ import threading
 import numpy as np
 import torch
 
+from ._common import first_argmax, first_argmax_outer, scaled_pi
+
 __all__ = ["CompactTables", "SHIFT_RANGE", "compact_loop"]
 
 #: largest β (h − a lower bound of Q¹) for which exp(β (Q¹ − h)) stays a normal number
@@ -143,8 +145,7 @@ class CompactTables:
         S, AH, AR, TH = self.log_pi.shape
         K = game.next_state.shape[-1]
         J, P = AH * AR * K, AH * AR
-        log_pi = self.log_pi.index_select(0, st)
-        pis = (log_pi - log_pi.amax(-1, keepdim=True)).exp()  # π̃ (as _scaled_pi)
+        pis = scaled_pi(self.log_pi.index_select(0, st))  # π̃ [n, AH, AR, Θ]
         nxt = game.next_state.index_select(0, st)  # [n, AH, AR, K]
         # units: (s'_k, π̃ column) per (a_H, a_R, k)
         ukey = torch.cat([nxt[..., None].to(pis.dtype),
@@ -200,8 +201,8 @@ def per_belief(U: int, A: int, P: int, TH: int, AH: int, AR: int, K: int,
 
 
 def per_group(U: int, A: int, P: int, TH: int, AH: int, AR: int, K: int) -> int:
-    """Floats of :func:`_chunk`'s copies of the tables per group."""
-    return (U * A + U) * TH + U * (TH + 1) * A + P * TH + P * K + AR * P
+    """Floats of :func:`_chunk`'s scratch copies of the tables per group: [m | z], w, cnt."""
+    return (U * A + U) * TH + U * (TH + 1) * A + AR * P
 
 
 class _Arena:
@@ -260,8 +261,9 @@ def compact_loop(planner, tab: CompactTables, state: torch.Tensor, belief: torch
     G = groups.size
     AH, AR, K = game.next_state.shape[1:]
     soft, wide = tab.soft, full is not None
-    U_, A_, P_ = tab.sizes[states[groups]].T
-    order = groups[np.argsort(U_ * A_ * (TH + 4) + P_ * TH * 6, kind="stable")]
+    U_, A_, P_ = tab.sizes[states[groups]].T  # sorted by the scratch they need per belief
+    order = groups[np.argsort(per_belief(U_, A_, P_, TH, AH, AR, K, soft, wide),
+                              kind="stable")]
     sz = tab.sizes[states[order]].tolist()
     chunks, lo = [], 0
     while lo < G:
@@ -329,7 +331,7 @@ def _chunk(planner, tab: CompactTables, s: torch.Tensor, b: torch.Tensor, beta: 
                       out=arena(C * U, TH + 1, N))
         width = TH + 1
     else:
-        best = _first_slot(um.view(C * U, A, N))  # [C·U, N]
+        best = first_argmax_outer(um.view(C * U, A, N))  # [C·U, N], ties to the lowest slot
         w = arena(C, U, TH, A)
         w.copy_(wa)
         v = torch.gather(w.view(C * U, TH, A), 2, best[:, None, :].expand(C * U, TH, N),
@@ -387,7 +389,6 @@ def _chunk(planner, tab: CompactTables, s: torch.Tensor, b: torch.Tensor, beta: 
         return
     action_r, act_on, util_out, log_pi_at, chosen = at
     if action_r is None:  # the robot's own action at belief act_on (Eq. 4)
-        from .belief_q import first_argmax
         a_c = first_argmax(util[:, :, act_on])
     else:
         a_c = action_r.index_select(0, idx)
@@ -401,9 +402,3 @@ def _chunk(planner, tab: CompactTables, s: torch.Tensor, b: torch.Tensor, beta: 
     log_pi_at.index_copy_(0, idx, lp.view(C, AH, TH, N))
     util_out.index_copy_(0, idx, util)
     chosen.index_copy_(0, idx, a_c)
-
-
-def _first_slot(x: torch.Tensor) -> torch.Tensor:
-    """The first slot maximising ``x [n, A, N]`` over dim 1 (ties to the lowest slot)."""
-    from .belief_q import _first_argmax_outer
-    return _first_argmax_outer(x)
