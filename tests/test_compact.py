@@ -89,6 +89,14 @@ def test_classes_number_equal_rows_by_first_member():
     assert count.tolist() == [3, 1]
 
 
+def test_classes_keep_rows_apart_that_differ_below_float32_precision():
+    # π̃ columns and rewards of float64 games are compared exactly: two rows 1e-12 apart
+    # are two classes (keys rounded to float32 would merge them)
+    keys = torch.tensor([[[0.1, 2.0], [0.1 + 1e-12, 2.0], [0.1, 2.0]]], dtype=torch.float64)
+    local, count = _classes(keys)
+    assert local.tolist() == [[0, 1, 0]] and count.tolist() == [2]
+
+
 @pytest.mark.parametrize("beta", [1.0, 1.3])
 @pytest.mark.parametrize("budget", [None, 1])
 @pytest.mark.parametrize("robot_model", ROBOT_MODELS)
@@ -199,6 +207,31 @@ def test_compact_tables_step_aside_when_the_fixed_shift_could_underflow():
     planner = BeliefSpacePlanner(game, depth=1)
     assert planner._compact_tables(planner._leaf_entry(1.0), 1.0) is not None
     assert planner._compact_tables(planner._leaf_entry(1e3), 1e3) is None
+
+
+def test_shift_guard_is_the_widest_state_not_the_narrowest():
+    # GridWorld 5 × 5 in float32: β (h − lower bound) spans 0.70 β … 9.2 β over the states,
+    # so for 6.5 < β < 86 some states but not all are within SHIFT_RANGE (60). At β = 50 a
+    # guard on the narrowest state would shift the softmax everywhere, and at the widest
+    # states exp(β (Q¹ − h)) underflows: measured 370 non-finite log π_H of 200 000 and
+    # errors up to 0.64 nats. The guard must fall back to the max per column; the float32
+    # run then agrees with float64 (measured max error 0.027 at log π_H down to −301, the
+    # rounding of float32 Q¹ times β = 50).
+    beta = 50.0
+    g64 = load_model("gridworld-5x5-f3").build_game(torch.float64)
+    g32 = g64.to(dtype=torch.float32)
+    planner = BeliefSpacePlanner(g32, depth=1)
+    assert planner._q1_shift(planner._leaf_entry(beta), beta) is None
+    assert planner._q1_shift(planner._leaf_entry(5.0), 5.0) is not None  # not vacuous
+    rng = np.random.default_rng(0)
+    state = torch.arange(g64.num_states)
+    belief = torch.as_tensor(rng.dirichlet(np.ones(g64.num_thetas), size=(len(state), 8)))
+    with torch.no_grad():
+        got = planner.evaluate_at_action(state, belief.float(), beta, act_on=0)
+        ref = BeliefSpacePlanner(g64, depth=1).evaluate_at_action(state, belief, beta,
+                                                                  action_r=got.action_r)
+    assert torch.isfinite(got.log_pi_h).all()
+    assert float((got.log_pi_h.double() - ref.log_pi_h).abs().max()) < 0.05
 
 
 @pytest.mark.parametrize("robot_model", ROBOT_MODELS)

@@ -217,9 +217,17 @@ def _claims_world(agree: bool):
             belief = {10.0: 0.9, 5.0: 0.95, 1.0: 0.7, 0.5: 0.5}[u.beta]
             if not agree and u.beta == 5.0:
                 belief = 0.85
+        # the level curves start at the mirror image of their plateau and reach it half way
+        # through: the first 10 % of the steps rank the algorithms the other way round, so
+        # a plateau taken anywhere but over the last 10 % flips every level rule's verdict
+        ramp = (t / (T // 2)).clamp(max=1.0)
+
+        def level(value, mirror):
+            return (mirror + (value - mirror) * ramp).expand(E, T).clone()
+
         cols = {
-            "belief_true": torch.full((E, T), belief, dtype=F64),
-            "difference": torch.full((E, T), diff, dtype=F64),
+            "belief_true": level(belief, 2.0 - belief),
+            "difference": level(diff, 10.0 - diff),
             "discrepancy": disc.expand(E, T).clone(),
             "cumulative_reward": (torch.linspace(0, 1, T, dtype=F64) * reward).expand(E, T),
         }
@@ -239,6 +247,29 @@ def test_every_claims_rule_on_known_data(agree):
     assert len(claims) == 9
     want = "agree" if agree else "disagree"
     assert {c.id: c.verdict for c in claims} == {c.id: want for c in claims}
+
+
+@pytest.mark.parametrize("settles, verdict", [(270, "agree"), (269, "disagree")])
+def test_beta05_rule_counts_settling_inside_the_plateau_window_as_not_converged(settles,
+                                                                                verdict):
+    # T = 300: the plateau is the mean over steps 270 … 299. A β = 0.5 discrepancy curve
+    # that oscillates until step settles − 1 and is flat after it has its convergence step
+    # at `settles`: inside the window (270) it has not converged before the last 10 % of
+    # the steps, the paper's claim holds; one step earlier (269) it has converged
+    from pfhdp_torch.experiments.claims import evaluate_claims
+    from pfhdp_torch.metrics import convergence_step
+
+    available, specs = _claims_world(True)
+    for d in available["4a"]:
+        if d.unit.beta == 0.5:
+            T = d["discrepancy"].shape[1]
+            t = torch.arange(T, dtype=F64)
+            curve = torch.where(t < settles, 0.3 + 0.2 * (-1.0) ** t, torch.tensor(0.3,
+                                                                                  dtype=F64))
+            assert convergence_step(curve) == settles
+            d.columns["discrepancy"] = curve.expand_as(d["discrepancy"]).clone()
+    claims = {c.id: c.verdict for c in evaluate_claims(available, specs)}
+    assert claims["4a-beta05"] == verdict
 
 
 def test_claims_not_run_without_their_figures():
