@@ -168,7 +168,16 @@ def test_reproduce_recomputes_damaged_unit_files(tmp_path, capsys):
     T = first["4b"].data[0]["belief_true"].shape[1]
     units[0].write_text("".join(lines[:1 + T]))  # one seed's rows removed
     units[1].write_bytes(good[units[1]][:-40])  # truncated
-    units[2].write_text(good[units[2]].decode().replace(",0,", ",1,", 1))  # edited
+    # edited: one number that no row check looks at (b_R(θ̂) of the first row), so only
+    # the recorded SHA-256 tells
+    from pfhdp_torch.experiments.runner import CSV_COLUMNS
+
+    rows = good[units[2]].decode().split("\n")
+    cells = rows[1].split(",")
+    col = CSV_COLUMNS.index("belief_true")
+    cells[col] = repr(float(cells[col]) + 0.125)
+    rows[1] = ",".join(cells)
+    units[2].write_text("\n".join(rows))
     capsys.readouterr()
     # on the command line, progress on, but stderr is not a terminal: notes and no bars
     assert main(["reproduce", "--figure", "4b", "--smoke", "--out", str(out)]) == 0
@@ -177,6 +186,7 @@ def test_reproduce_recomputes_damaged_unit_files(tmp_path, capsys):
     assert "Fig. 4b" not in err and "%|" not in err
     assert "Fig. 4b: 3 units run, 1 reused" in captured.out
     assert err.count("cannot be reused") == 3 and "recomputing" in err
+    assert f"{units[2]} cannot be reused: its SHA-256 differs" in err
     for p, data in good.items():  # recomputed byte for byte
         assert p.read_bytes() == data
     summary = json.loads((out / "4b" / "summary.json").read_text())

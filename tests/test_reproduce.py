@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from pfhdp_torch import load_model
 from pfhdp_torch.cli import main
 from pfhdp_torch.experiments import (
     FIGURE_NAMES,
@@ -171,6 +172,40 @@ def test_unit_files_depend_on_everything_that_changes_numbers(tmp_path):
     reproduce(["4a"], out=tmp_path, seeds=1, smoke=True, progress=False)
     runs = reproduce(["4a"], out=tmp_path, seeds=[0, 1], smoke=True, progress=False)
     assert len(runs["4a"].computed) == 4
+
+
+def test_unit_files_depend_on_the_model_files_contents(tmp_path):
+    # a unit of a model file: editing the file (not its name) gives the unit another file,
+    # so a run after the edit recomputes it instead of reusing numbers of the old model
+    model = tmp_path / "mine.toml"
+    text = load_model("chefworld-4x3").to_toml()
+    model.write_text(text)
+    u = Unit(str(model), "oracle", 4)
+    before = unit_path(tmp_path, u, [0, 1])
+    assert "\n[human]\nbeta = 1.0\n" in text
+    model.write_text(text.replace("\n[human]\nbeta = 1.0\n", "\n[human]\nbeta = 2.5\n"))
+    assert load_model(str(model)).human.beta == 2.5
+    assert unit_path(tmp_path, u, [0, 1]) != before
+    model.write_text(text)
+    assert unit_path(tmp_path, u, [0, 1]) == before
+
+
+def test_units_computed_on_another_device_get_their_own_files(tmp_path):
+    # units computed on an accelerator hash its type into their files; the executor's
+    # device below is only what the hash sees (it computes on the CPU), so a CPU run in the
+    # same folder reuses none of them, and the claims read the device's files
+    ex = runner_mod.LocalExecutor()
+    ex.device = torch.device("cuda", 0)
+    fig = figures(smoke=True)["4b"]
+    first = reproduce(["4b"], out=tmp_path, seeds=1, smoke=True, progress=False, executor=ex)
+    assert len(first["4b"].computed) == 4
+    files = set((tmp_path / "units").glob("*.csv"))
+    assert files == {unit_path(tmp_path, u, [0], ex.device) for u in fig.units}
+    verdicts = {c["id"]: c["verdict"]
+                for c in json.loads((tmp_path / "claims.json").read_text())}
+    assert verdicts["4b-5-vs-10"] != "not run"
+    again = reproduce(["4b"], out=tmp_path, seeds=1, smoke=True, progress=False)
+    assert len(again["4b"].computed) == 4
 
 
 def test_ablation_units_use_a_random_guess_and_a_uniform_robot(monkeypatch):

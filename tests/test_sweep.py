@@ -287,6 +287,23 @@ def test_a_failing_unit_keeps_the_others(tmp_path, monkeypatch):
     assert len(run.reused) == 2 and len(run.computed) == 2
 
 
+def test_a_sweep_on_another_device_gets_its_own_unit_files(tmp_path):
+    # as tests/test_reproduce.py: the executor's device is only what the hash sees (the
+    # units compute on the CPU); a CPU sweep in the same folder reuses none of its files
+    import torch
+
+    spec = _write(tmp_path, SPEC.replace('algo = ["pfhdp", "oracle"]', 'algo = ["oracle"]')
+                  .replace("tracker.num_particles = [7, 30]", ""))
+    ex = runner.LocalExecutor()
+    ex.device = torch.device("cuda", 0)
+    out = tmp_path / "o"
+    assert len(sweep(spec, out=out, executor=ex, progress=False).computed) == 2
+    cells = load_sweep(spec).cells
+    assert set((out / "units").glob("*.csv")) == {
+        runner.unit_path(out, c.unit, [0, 1], ex.device) for c in cells}
+    assert len(sweep(spec, out=out, progress=False).computed) == 2
+
+
 def test_cli_sweep_and_reuse(tmp_path, capsys):
     spec = _write(tmp_path, SPEC.replace('algo = ["pfhdp", "oracle"]', 'algo = ["oracle"]'))
     out = tmp_path / "o"
