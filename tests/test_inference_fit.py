@@ -144,6 +144,43 @@ def test_svi_and_theta_known(chef):
     assert fit.theta_posterior.max(-1).values.eq(1).all()
 
 
+# ======================================================================= intervals
+#: Φ⁻¹(0.95), from torch's own normal quantile (not the constant of the code under test)
+Z95 = float(torch.distributions.Normal(torch.tensor(0.0, dtype=torch.float64), 1.0)
+            .icdf(torch.tensor(0.95, dtype=torch.float64)))
+
+
+@pytest.mark.parametrize("method, key", [("map", "laplace_sd"), ("svi", "guide_sd")])
+def test_normal_intervals_are_the_5_and_95_percent_quantiles(maze, method, key):
+    # MAP (Laplace) and SVI (AutoNormal) report log β ~ N(m, sd²): the 90 % interval is
+    # m ± Φ⁻¹(0.95) sd = m ± 1.6449 sd (not ± 1.96 sd, a 95 % interval)
+    import copy
+
+    cfg, ts = maze
+    cfg = copy.deepcopy(cfg)
+    cfg.human.depth = 0  # Q* only: the interval's arithmetic is what is checked
+    fit = fit_beta(ts, cfg, method=method, theta_known=True, num_steps=30, num_draws=20)
+    sd = fit.diagnostics[key][0]
+    assert abs(Z95 - 1.6448536) < 1e-7 and sd > 0.01
+    width = math.log(fit.beta_hi) - math.log(fit.beta_lo)
+    assert width == pytest.approx(2 * Z95 * sd, rel=1e-6)
+
+
+def test_grid_quantiles_of_an_analytic_posterior():
+    # a normal density of log β on a grid of 201 points (step du = 0.012 = 0.06 sd): the
+    # quantiles interpolate the cdf at the grid points (the midpoint rule) and are exact to
+    # O(du²) (measured 2.4e-4 at the 5 % and 95 % quantiles, 0 at the median by symmetry);
+    # the cdf at the cells' right ends instead would be du / 2 = 0.006 off everywhere
+    from pfhdp_torch.inference.fit import _grid_quantile
+
+    m, s = 0.7, 0.2
+    u = torch.linspace(m - 6 * s, m + 6 * s, 201, dtype=torch.float64)
+    dens = torch.exp(-0.5 * ((u - m) / s) ** 2) / (s * math.sqrt(2 * math.pi))
+    assert abs(_grid_quantile(u, dens, 0.5) - m) < 1e-8  # the mass past ± 6 sd: 2e-9
+    for q, want in ((0.05, m - Z95 * s), (0.95, m + Z95 * s)):
+        assert abs(_grid_quantile(u, dens, q) - want) < 1e-3, q
+
+
 # ============================================================ games without a robot
 def test_maze_without_robot_per_person(maze):
     cfg, ts = maze
