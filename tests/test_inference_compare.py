@@ -97,6 +97,20 @@ def test_compare_cli_and_mismatched_traces(tmp_path, capsys):
                  "--json", str(tmp_path / "cmp.json")]) == 0
     out = capsys.readouterr().out
     assert "PSIS-LOO over 16 traces" in out and "elpd_loo" in out and plot.stat().st_size > 0
+    # "best: A; B: Δelpd = x ± s": x is B's elpd minus the best's (≤ 0), s the s.e. of it
+    import json
+    import re
+
+    table = json.loads((tmp_path / "cmp.json").read_text())
+    best = min(table, key=lambda k: table[k]["rank"])
+    (line,) = [x for x in out.splitlines() if x.startswith("best: ")]
+    found = re.findall(r"; (\S+): Δelpd = (-?[0-9.]+) ± ([0-9.]+)", line)
+    assert line.startswith(f"best: {best};") and len(found) == 1, line
+    lab, delta, se = found[0]
+    assert lab != best and table[lab]["elpd_loo"] < table[best]["elpd_loo"]
+    assert float(delta) == pytest.approx(table[lab]["elpd_loo"] - table[best]["elpd_loo"],
+                                         abs=0.051)
+    assert delta.startswith("-") and float(se) == pytest.approx(table[lab]["dse"], abs=0.051)
     # a fit of other traces: refused, naming both
     g = write_traces(tmp_path / "u.jsonl", ts.subset(range(10)))
     assert main(["fit-beta", str(g), "--models", str(mdir), "--loo", "--out",

@@ -240,6 +240,24 @@ def test_forward_pass_equals_stock_tracker(case, backend, kappa, prior):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
 
 
+def test_soft_resampling_keeps_the_evidence_unbiased(case):
+    # ancestors a ~ q = α w̄ + (1 − α)/N reweighted by w̄_a / q_a: E_q[w̄_a / q_a] = 1, so
+    # E[Ẑ] = Z exactly at any N. N = 4 over 400 seeds: measured z = −0.70 (bound 3 s.e.:
+    # fails with probability ≈ 0.3 % for a fresh set of seeds). Without the 1 / q_a the
+    # mean Ẑ is 0.00018 against Z = 0.0080 (z ≈ −185)
+    z_exact = math.exp(case["log_z"])
+    seeds = range(400)
+    st, ar, ah = _tensors(case["history"], batch=len(seeds))
+    tr = DifferentiableTracker(case["robot"], num_particles=4, kappa=None, resampling="soft")
+    with torch.no_grad():
+        _, lz, _ = tr.run(st, ar, ah, [torch.Generator().manual_seed(s) for s in seeds],
+                          beta_r=BETA, atoms=case["atoms"])
+    z = lz[:, -1].exp()
+    se = float(z.std() / math.sqrt(len(z)))
+    assert abs(float(z.mean()) - z_exact) < 3 * se, (float(z.mean()), se, z_exact)
+    assert se < 0.05 * z_exact  # precise enough to mean something
+
+
 def test_soft_resampling_is_an_option_not_the_default(case):
     tr = DifferentiableTracker(case["robot"], num_particles=8, kappa=None)
     assert tr.resampling == "scibior-wood"
