@@ -103,6 +103,15 @@ def test_many_games_table_is_each_games_table():
     torch.testing.assert_close(tab[[0, 2, 4], :2], ref_a)
     torch.testing.assert_close(tab[[1, 3]], ref_b)
     assert lik.log_prior[0, 2] == -math.inf and lik.valid_theta.sum() == 3 * 2 + 2 * 3
+    # a β per trace (the per-person path) gives the same tables, and no probability on the
+    # padding action columns of the game with the smaller |A_H|
+    per_trace = torch.full((5,), 1.3)
+    torch.testing.assert_close(lik.log_lik_table(per_trace), tab)
+    rows = lik.log_pi_rows(per_trace)  # [move, AH, Θ]
+    b_moves = lik._moves_of_game[1]
+    assert bool((rows[b_moves, 2:] == -math.inf).all())
+    torch.testing.assert_close(rows[:, :, :2].exp().sum(1), torch.ones(rows.shape[0], 2))
+    torch.testing.assert_close(rows, lik.log_pi_rows(1.3))
     # marginal: θ summed under each game's own prior
     marg = lik.log_marginal(tab)
     torch.testing.assert_close(marg[1], torch.logsumexp(ref_b[0] + gb.prior.log(), 0))
