@@ -178,21 +178,43 @@ def test_ctrl_c_in_a_ray_sweep_keeps_finished_units(tmp_path):
     assert not list(out.rglob("*.tmp"))
 
 
-def test_each_task_runs_torch_on_one_thread(tmp_path):
-    """Ray gives a task of 2 CPUs OMP_NUM_THREADS = 2; the unit still runs on one thread."""
+def test_each_task_holds_its_resources_and_runs_torch_on_one_thread(tmp_path, monkeypatch):
+    """Ray gives a task of 2 CPUs OMP_NUM_THREADS = 2 (unless the caller's environment sets
+    it), so a worker's torch may start on 2 threads: the task below sets 2 itself, whatever
+    the environment, and the unit still runs on one thread and gives the thread count back.
+    The task holds the 2 CPUs the executor asked for (``.options(**resources)``)."""
+    from pfhdp_torch.experiments import executors
+
+    def probe(unit, cfg, seeds):  # shipped to the worker by value (a local function)
+        import ray
+        import torch
+
+        from pfhdp_torch.experiments import executors
+
+        torch.set_num_threads(2)
+        res = executors._ray_task(unit, cfg, seeds)
+        return res, ray.get_runtime_context().get_assigned_resources(), torch.get_num_threads()
+
+    monkeypatch.setattr(executors, "_ray_task", probe)
     u = Unit("chefworld-4x3", "oracle", 3)
     job = runner.UnitJob(u, runner.unit_config(u), runner.unit_path(tmp_path, u, [0]))
     with RayExecutor(resources={"num_cpus": 2}) as ex:
-        ((_, res),) = list(ex.map_units([job], [0]))
-    assert res.threads == 1
+        ((_, (res, assigned, after)),) = list(ex.map_units([job], [0]))
+    assert res.threads == 1 and after == 2
+    assert assigned == {"CPU": 2.0}
 
-    @ray.remote(num_cpus=2)
-    def threads_of_a_plain_task():
-        import torch
 
-        return torch.get_num_threads()
-
-    assert ray.get(threads_of_a_plain_task.remote()) == 2  # what the unit had to undo
+def test_rows_keep_the_order_of_the_seeds_given(tmp_path):
+    # seeds [2, 0]: the rows of seed 2 come first, as the local executor writes them
+    u = Unit("chefworld-4x3", "oracle", 3)
+    seeds = [2, 0]
+    job = runner.UnitJob(u, runner.unit_config(u), runner.unit_path(tmp_path, u, seeds))
+    with RayExecutor() as ex:
+        runner.run_units([job], seeds, executor=ex)
+    with runner.LocalExecutor() as ex:
+        ((_, local),) = list(ex.map_units([job], seeds))
+    assert job.path.read_bytes() == local.data
+    assert runner.verify_unit(job.path, u, seeds) is None
 
 
 @pytest.mark.slow
