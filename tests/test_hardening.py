@@ -249,9 +249,10 @@ def test_planning_errors_name_the_model_file(tmp_path, capsys, monkeypatch):
 
 
 # ------------------------------------------------------------- B: Ctrl-C
-def _interrupted(args, cwd, wait_for: bytes, timeout=180):
-    """Run the CLI with stderr on a terminal (progress bars on), send SIGINT once
-    ``wait_for`` appeared there, return (exit code, terminal text)."""
+def _interrupted(args, cwd, wait_for: bytes, timeout=180, *, script=None):
+    """Run the CLI (or the Python file ``script`` with ``args``) with stderr on a terminal
+    (progress bars on), send SIGINT once ``wait_for`` appeared there, return (exit code,
+    terminal text)."""
     import fcntl
     import pty
     import struct
@@ -260,7 +261,8 @@ def _interrupted(args, cwd, wait_for: bytes, timeout=180):
     master, slave = pty.openpty()
     # a terminal of 24 × 120 (tqdm draws nothing on a terminal of width 0)
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))
-    proc = subprocess.Popen([sys.executable, "-m", "pfhdp_torch.cli", *args], cwd=cwd,
+    launch = [str(script)] if script is not None else ["-m", "pfhdp_torch.cli"]
+    proc = subprocess.Popen([sys.executable, *launch, *args], cwd=cwd,
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave)
     os.close(slave)
     buf = b""

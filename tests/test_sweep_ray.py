@@ -159,22 +159,51 @@ def test_bench_sweep_smoke(capsys):
     assert out.count("same files") == 3 and "ray, 2 workers" in out
 
 
+#: `pfhdp sweep` whose Ray tasks, except the one of unit FREE, wait until they are
+#: cancelled: exactly one unit can finish before Ctrl-C, however fast the units are
+BLOCKING_SWEEP = """\
+import sys
+import time
+
+from pfhdp_torch.cli import main
+from pfhdp_torch.experiments import executors
+
+real = executors._ray_task
+
+
+def task(unit, cfg, seeds):  # defined in __main__: shipped to the workers by value
+    if unit.key != FREE:
+        while True:  # until ray.cancel interrupts it
+            time.sleep(0.05)
+    return real(unit, cfg, seeds)
+
+
+executors._ray_task = task
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 @pytest.mark.slow
 def test_ctrl_c_in_a_ray_sweep_keeps_finished_units(tmp_path):
-    """A second Ray runtime, in a child process on a terminal (slow: its own start-up)."""
+    """A second Ray runtime, in a child process on a terminal (slow: its own start-up).
+    Ctrl-C comes 0.5 s after the first unit finished, while the others are held in their
+    tasks: that unit's file is kept whole, and nothing else is written."""
     sys.path.insert(0, str(Path(__file__).parent))
     from test_hardening import _interrupted, _one_line
 
-    (tmp_path / "spec.toml").write_text(SPEC.replace("steps = 6", "steps = 400"))
+    (tmp_path / "spec.toml").write_text(SPEC)
+    spec = load_sweep(tmp_path / "spec.toml")
+    free = spec.cells[0].unit
+    script = tmp_path / "blocking_sweep.py"
+    script.write_text(BLOCKING_SWEEP.replace("FREE", repr(free.key)))
     rc, text = _interrupted(["sweep", "spec.toml", "--out", "o", "--executor", "ray",
-                             "--workers", "2"], tmp_path, b"1/4 units")
+                             "--workers", "2"], tmp_path, b"1/4 units", script=script)
     assert rc == 130
     _one_line(text)
     out = tmp_path / "o"
-    spec = load_sweep(tmp_path / "spec.toml")
-    states = [runner.verify_unit(runner.unit_path(out, c.unit, [0, 1]), c.unit, [0, 1])
-              for c in spec.cells]
-    assert set(states) <= {None, "missing"} and 1 <= states.count(None) < 4
+    states = {c.unit: runner.verify_unit(runner.unit_path(out, c.unit, [0, 1]), c.unit, [0, 1])
+              for c in spec.cells}
+    assert states.pop(free) is None and set(states.values()) == {"missing"}
     assert not list(out.rglob("*.tmp"))
 
 
