@@ -103,6 +103,49 @@ def test_failed_traces_write_leaves_nothing_in_out(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # no out, no staging folder
 
 
+def test_ctrl_c_during_the_renames_takes_effect_after_them(tmp_path, monkeypatch):
+    # SIGINT after the first of three files is renamed into place: the other two still
+    # follow, then the signal's handler runs (no folder is left with part of its files)
+    from pfhdp_torch import outputs
+
+    real, moved = outputs._move, []
+
+    def move_then_interrupt(src, dst):
+        real(src, dst)
+        moved.append(dst.name)
+        if len(moved) == 1:
+            signal.raise_signal(signal.SIGINT)
+
+    class Interrupted(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Interrupted
+
+    monkeypatch.setattr(outputs, "_move", move_then_interrupt)
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        with pytest.raises(Interrupted):
+            outputs.write_outputs(tmp_path / "o", {n: (lambda p, n=n: p.write_text(n))
+                                                   for n in ("a", "b", "c")})
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert moved == ["a", "b", "c"]
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["a", "b", "c"]
+
+
+def test_an_existing_output_folder_is_probed_itself(tmp_path, monkeypatch):
+    # --out an existing folder: the write probe runs in it (not only in a parent)
+    from pfhdp_torch import outputs
+
+    seen = []
+    monkeypatch.setattr(outputs, "_probe", lambda folder, flag, shown: seen.append(folder))
+    (tmp_path / "out").mkdir()
+    outputs.check_output_dir(tmp_path / "out")
+    outputs.check_output_dir(tmp_path / "new" / "deeper")
+    assert seen == [tmp_path / "out", tmp_path]
+
+
 def test_out_problems_are_reported_first(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(sys.modules["pfhdp_torch.simulate"], "run_interaction",
                         lambda **kw: pytest.fail("computed"))
@@ -353,7 +396,15 @@ def test_depth_five_is_refused_before_starting(tmp_path, capsys, monkeypatch):
     assert "--force" in msg and "TB" in msg
 
 
-def test_many_seeds_are_refused_naming_the_flag(tmp_path, capsys):
+def test_many_seeds_are_refused_naming_the_flag(tmp_path, capsys, monkeypatch):
+    # a guard that let these runs through would start hours of work: fail at once instead
+    from pfhdp_torch.experiments import runner
+
+    def started(*a, **k):
+        raise AssertionError("the resource guard let the run start")
+
+    monkeypatch.setattr(sys.modules["pfhdp_torch.simulate"], "simulate", started)
+    monkeypatch.setattr(runner, "reproduce", started)
     assert main(["simulate", "chefworld-4x3", "--seeds", "100000", "--no-progress",
                  "--out", str(tmp_path / "o")]) == 2
     msg = _err(capsys)
@@ -534,6 +585,49 @@ def test_resource_estimates_scale_with_their_settings():
     grid = estimate_fit(game, depth_h=1, depth_r=1, num_particles=100, traces=10, steps=200,
                         passes=100, keep_graph=False)
     assert fit.memory == pytest.approx(200 * grid.memory)  # the graph keeps every step
+
+
+def test_memory_limit_is_half_the_physical_memory(monkeypatch):
+    from pfhdp_torch import resources
+
+    monkeypatch.delenv("PFHDP_MEMORY_LIMIT_GB", raising=False)
+    monkeypatch.setattr(resources, "_physical_memory", lambda: 64e9)
+    assert resources.memory_limit() == 32e9
+    monkeypatch.setattr(resources, "_physical_memory", lambda: None)  # unknown: 8 GB
+    assert resources.memory_limit() == 8e9
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", "3")
+    assert resources.memory_limit() == 3e9
+
+
+def test_estimates_of_runs_one_after_another_keep_the_largest_peak():
+    # sequential runs: the peak is the largest one's (and its drivers), the times add up;
+    # runs side by side: both add up. The reproduction's estimate is the largest unit's
+    # memory over all its units (an estimate only: nothing runs)
+    from pfhdp_torch.experiments.figures import figures
+    from pfhdp_torch.experiments.runner import estimate_reproduce, estimate_units, unit_config
+    from pfhdp_torch.resources import Estimate
+
+    def est(what, nbytes, seconds):
+        e = Estimate()
+        e.add_memory(what, nbytes)
+        e.add_time(what, seconds)
+        return e
+
+    for first, second in ((est("big", 5.0, 1.0), est("small", 2.0, 3.0)),
+                          (est("small", 2.0, 3.0), est("big", 5.0, 1.0))):
+        first.merge(second)
+        assert first.memory == 5.0 and first.memory_drivers == [("big", 5.0)]
+        assert first.seconds == 4.0
+    both = est("a", 5.0, 1.0)
+    both.merge(est("b", 2.0, 3.0), sequential=False)
+    assert both.memory == 7.0 and both.seconds == 4.0
+    n = 100000
+    units = figures()["2a"].units
+    each = [estimate_units([(u, unit_config(u), {"seeds": "--seeds"})], n) for u in units]
+    total = estimate_reproduce(["2a"], seeds=n)
+    assert len({e.memory for e in each}) > 1  # units of different sizes
+    assert total.memory == max(e.memory for e in each)
+    assert total.seconds == pytest.approx(sum(e.seconds for e in each))
 
 
 def test_final_policy_memory_is_one_chunk_of_states_but_its_time_all_of_them():
