@@ -198,9 +198,22 @@ def test_belief_wrong_length_and_not_a_distribution(tmp_path):
     assert "must be a distribution" in msg and ":2: belief_r:" in msg
 
 
-def test_theta_out_of_range(tmp_path):
-    _bad(tmp_path, [_meta(theta=5), *_steps()], r"theta = 5 is not a preference of the game",
-         line=1, field="theta")
+@pytest.mark.parametrize("theta", [5, TH, -1])
+def test_theta_out_of_range(tmp_path, theta):
+    _bad(tmp_path, [_meta(theta=theta), *_steps()],
+         rf"theta = {theta} is not a preference of the game \(0..{TH - 1}\)", line=1,
+         field="theta")
+
+
+@pytest.mark.parametrize("belief", [[0.55, 0.55], [0.45, 0.45], [0.5, 0.501]])
+def test_belief_that_does_not_sum_to_one(tmp_path, belief):
+    # within 1e-4 of 1 is a distribution written with rounding; 0.1 or 0.001 off is not
+    rows = _steps()
+    rows[2]["belief_r"] = belief
+    _bad(tmp_path, rows, "must be a distribution", line=3, field="belief_r")
+    rows[2]["belief_r"] = [0.5, 0.5 + 5e-5]
+    p = _write_jsonl(tmp_path / "ok.jsonl", rows)
+    assert read_traces(p, GAME)[0].belief_r[2].tolist() == pytest.approx([0.5, 0.5 + 5e-5])
 
 
 def test_reward_contradicts_known_theta(tmp_path):
