@@ -64,3 +64,31 @@ def test_difference_theta_by_hand():
     # episode 0, θ̂ = 0: 0.5·0 + 0.25·1 + 0.25·5; episode 1, θ̂ = 2: 1·‖(0, −2)‖² = 4
     want = torch.tensor([[0.25 + 1.25], [4.0]], dtype=torch.float64)
     torch.testing.assert_close(difference_theta(b, theta, phi), want, rtol=0, atol=1e-15)
+
+
+# ------------------------------------------------ tests/MUTATIONS.md stays true
+def _mutation_rows():
+    import sys
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from run_mutations import mutations
+
+    return mutations()
+
+
+def test_the_mutation_table_is_there():
+    ids = [r[0] for r in _mutation_rows()]
+    assert len(ids) >= 20 and len(set(ids)) == len(ids)
+
+
+@pytest.mark.parametrize("mid, path, old, new, tests", _mutation_rows(),
+                         ids=[r[0] for r in _mutation_rows()])
+def test_mutation_row_names_code_that_is_there_and_defined_tests(mid, path, old, new, tests):
+    text = (ROOT / path).read_text()
+    assert text.count(old) == 1, f"{mid}: {old!r} occurs {text.count(old)} times in {path}"
+    assert new != old and tests, mid
+    for node in tests:
+        file, _, name = node.partition("::")
+        tree = ast.parse((ROOT / file).read_text())
+        names = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
+        assert name in names, f"{mid}: {file} defines no {name}"
