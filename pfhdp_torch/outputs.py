@@ -117,12 +117,11 @@ def check_output_dir(out: str | Path, flag: str = "--out") -> Path:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise OutputPathError(f"{flag} {str(out)!r} exists and is not a folder")
+    # the folder itself when it exists, else the nearest folder above it that exists
     base = _nearest_existing(out if out.exists() else out.parent)
     if not base.is_dir():
         raise OutputPathError(f"{flag} {str(out)!r}: {str(base)!r} is not a folder")
     _probe(base, flag, out)
-    if out.is_dir() and base != out:
-        _probe(out, flag, out)
     return out
 
 
