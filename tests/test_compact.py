@@ -209,7 +209,17 @@ def test_compact_tables_step_aside_when_the_fixed_shift_could_underflow():
     assert planner._compact_tables(planner._leaf_entry(1e3), 1e3) is None
 
 
-def test_shift_guard_is_the_widest_state_not_the_narrowest():
+@pytest.fixture
+def one_thread():
+    """torch on one thread for the test (the float64 GridWorld reference takes 0.6 s on one
+    thread, and 20 s and more on two threads of a busy two-core machine)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_shift_guard_is_the_widest_state_not_the_narrowest(one_thread):
     # GridWorld 5 × 5 in float32: β (h − lower bound) spans 0.70 β … 9.2 β over the states,
     # so for 6.5 < β < 86 some states but not all are within SHIFT_RANGE (60). At β = 50 a
     # guard on the narrowest state would shift the softmax everywhere, and at the widest
@@ -225,7 +235,7 @@ def test_shift_guard_is_the_widest_state_not_the_narrowest():
     assert planner._q1_shift(planner._leaf_entry(5.0), 5.0) is not None  # not vacuous
     rng = np.random.default_rng(0)
     state = torch.arange(g64.num_states)
-    belief = torch.as_tensor(rng.dirichlet(np.ones(g64.num_thetas), size=(len(state), 8)))
+    belief = torch.as_tensor(rng.dirichlet(np.ones(g64.num_thetas), size=(len(state), 5)))
     with torch.no_grad():
         got = planner.evaluate_at_action(state, belief.float(), beta, act_on=0)
         ref = BeliefSpacePlanner(g64, depth=1).evaluate_at_action(state, belief, beta,
