@@ -3,9 +3,13 @@
 - :func:`atomic_write`: one file, written to a temporary file beside it and renamed into
   place (readers never see a half-written file; an interrupted write leaves the old file).
 - :func:`write_outputs`: a set of files (the files of an output folder and files elsewhere,
-  e.g. ``pfhdp simulate --traces FILE``) written together: every writer fills a file in one
-  staging folder, and only when all of them succeeded are they renamed into place. A
-  failed or interrupted run therefore writes none of them.
+  e.g. ``pfhdp simulate --traces FILE``) written together: every writer fills a file in a
+  staging folder on its destination's file system (inside the destination folder, or the
+  nearest existing folder above it), and only when all of them succeeded are they renamed
+  into place — renames within one file system, which cannot run out of space half-way. A
+  failed or interrupted run therefore writes none of them; files of the previous run of
+  the same kinds that the new run does not write (``replaces``) are removed with the
+  renames, so a folder never holds a mix of two runs.
 - :func:`check_output_dir`, :func:`check_output_file`, :func:`refuse_clobber`: checks run
   *before* a long computation, so that an unusable output path fails at once, naming its
   flag, instead of after the work is done.
@@ -18,17 +22,19 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import math
 import os
 import shutil
 import signal
 import tempfile
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from .errors import OutputPathError
 
 __all__ = [
+    "STAGE_PREFIX",
     "atomic_write",
     "json_bytes",
     "write_json",
@@ -36,8 +42,13 @@ __all__ = [
     "check_output_file",
     "file_mode",
     "refuse_clobber",
+    "remove_stale_staging",
+    "stale_outputs",
     "write_outputs",
 ]
+
+#: name prefix of the staging folders of :func:`write_outputs`
+STAGE_PREFIX = ".pfhdp-staging-"
 
 
 def file_mode() -> int:
@@ -76,11 +87,25 @@ def atomic_write(path: str | Path, data: bytes) -> None:
     atomic_write_with(path, write)
 
 
+def _strict(obj):
+    """``obj`` with every non-finite float (NaN, ±inf) replaced by ``None``."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    return obj
+
+
 def json_bytes(obj) -> bytes:
-    """``obj`` as indented UTF-8 JSON with a final newline."""
+    """``obj`` as indented UTF-8 JSON with a final newline: strict JSON, every NaN or
+    infinite number written as ``null`` (Python's ``json`` would write ``NaN``, which no
+    strict reader accepts)."""
     import json
 
-    return (json.dumps(obj, indent=2, ensure_ascii=False) + "\n").encode()
+    return (json.dumps(_strict(obj), indent=2, ensure_ascii=False, allow_nan=False)
+            + "\n").encode()
 
 
 def write_json(path: Path, obj) -> None:
@@ -167,7 +192,8 @@ def _move(src: Path, dst: Path) -> None:
     except OSError as exc:
         if exc.errno != errno.EXDEV:
             raise
-        # another file system: copy beside the target, then rename there
+        # another file system after all (e.g. a bind mount): copy beside the target, then
+        # rename there
         fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
         os.close(fd)
         try:
@@ -179,49 +205,97 @@ def _move(src: Path, dst: Path) -> None:
             raise
 
 
+def _cannot_write(dst: Path, exc: OSError) -> OutputPathError:
+    """An error naming the output file (a full disk or a too-large file otherwise names
+    only the staging file, or nothing)."""
+    return OutputPathError(f"cannot write {str(dst)!r}: {exc.strerror or exc}")
+
+
+def _staging_base(folder: Path) -> Path:
+    """Where files bound for ``folder`` are staged: ``folder`` itself when it exists, else
+    the nearest existing folder above it (``folder`` will be created there, on its file
+    system)."""
+    return folder if folder.is_dir() else _nearest_existing(folder)
+
+
+def stale_outputs(out: str | Path | None, patterns: Sequence[str]) -> list[Path]:
+    """The files in ``out`` matching any of the glob ``patterns`` (sorted): what a new run
+    with ``replaces=patterns`` would remove or replace."""
+    if out is None or not Path(out).is_dir():
+        return []
+    return sorted({p for pat in patterns for p in Path(out).glob(pat)
+                   if p.is_file() or p.is_symlink()})
+
+
+def remove_stale_staging(folder: str | Path) -> None:
+    """Remove the staging folders that a killed run of :func:`write_outputs` left in
+    ``folder`` (one run per folder at a time)."""
+    folder = Path(folder)
+    if folder.is_dir():
+        for stage in folder.glob(f"{STAGE_PREFIX}*"):
+            if stage.is_dir():
+                shutil.rmtree(stage, ignore_errors=True)
+
+
 def write_outputs(out: str | Path | None, files: Mapping[str, Callable[[Path], None]], *,
-                  extra: Mapping[str | Path, Callable[[Path], None]] | None = None
-                  ) -> dict[str, Path]:
+                  extra: Mapping[str | Path, Callable[[Path], None]] | None = None,
+                  replaces: Sequence[str] = ()) -> dict[str, Path]:
     """Write a set of output files all or nothing.
 
-    Every writer ``writer(path)`` fills its file inside one staging folder (beside ``out``);
-    only when every writer has succeeded are the files renamed into place: first those of
-    ``out``, then the ``extra`` ones. An exception (or Ctrl-C) before that leaves nothing.
+    Every writer ``writer(path)`` fills its file in a staging folder on its destination's
+    file system (:func:`_staging_base` of the destination's folder); only when every
+    writer has succeeded are the files renamed into place: first those of ``out``, then
+    the ``extra`` ones, then the files of ``out`` matching ``replaces`` that this run did
+    not write are removed. An exception (or Ctrl-C) before that leaves nothing.
 
     Args:
         out: the output folder (created if missing), or ``None`` when there are only
             ``extra`` files.
         files: ``{file name in out: writer}``.
         extra: ``{path anywhere: writer}``.
+        replaces: glob patterns of the files in ``out`` that make up one run's set (e.g.
+            ``"fitted-model-*.toml"``): a previous run's files of those kinds are replaced
+            or removed, never left beside the new ones.
     Returns:
         ``{file name or str(extra path): final path}``.
+    Raises:
+        OutputPathError: a writer failed with an ``OSError`` (disk full, file too large),
+            naming the output file.
     """
-    extra = {Path(p): w for p, w in (extra or {}).items()}
-    anchor = Path(out) if out is not None else next(iter(extra), Path("."))
-    anchor.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{anchor.name}.tmp-", dir=anchor.parent))
+    targets = [(Path(out) / name, name, w) for name, w in files.items()]
+    targets += [(Path(p), str(p), w) for p, w in (extra or {}).items()]
+    stages: dict[Path, Path] = {}
     try:
         staged: list[tuple[Path, Path, str]] = []
-        for name, writer in files.items():
-            writer(stage / name)
-            staged.append((stage / name, Path(out) / name, name))
-        for i, (path, writer) in enumerate(extra.items()):
-            tmp = stage / f"extra-{i}-{path.name}"
-            writer(tmp)
-            staged.append((tmp, path, str(path)))
+        for i, (dst, key, writer) in enumerate(targets):
+            base = _staging_base(dst.parent)
+            if base not in stages:
+                stages[base] = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=base))
+            tmp = stages[base] / f"{i}-{dst.name}"
+            try:
+                writer(tmp)
+            except OSError as exc:
+                raise _cannot_write(dst, exc) from exc
+            staged.append((tmp, dst, key))
         mode = file_mode()
         for tmp, _, _ in staged:
             os.chmod(tmp, mode)
-        if out is not None:
-            Path(out).mkdir(parents=True, exist_ok=True)
+        written = {dst.resolve() for _, dst, _ in staged}
+        stale = [p for p in stale_outputs(out, replaces) if p.resolve() not in written]
         final = {}
         with _signals_deferred():  # Ctrl-C during the renames takes effect after them
             for tmp, dst, key in staged:
-                _move(tmp, dst)
+                try:
+                    _move(tmp, dst)
+                except OSError as exc:
+                    raise _cannot_write(dst, exc) from exc
                 final[key] = dst
+            for p in stale:
+                p.unlink(missing_ok=True)
         return final
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        for stage in stages.values():
+            shutil.rmtree(stage, ignore_errors=True)
 
 
 @contextlib.contextmanager

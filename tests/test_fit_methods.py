@@ -128,8 +128,8 @@ def test_share_beta_map_is_the_mode_through_the_tracker(through_tracker):
     fit = fit_beta(ts, cfg, method="map", share_beta=True, tracker=st)
     u_hat = math.log(fit.beta)
 
-    def density(u):  # the shared-β density of β (AutoDelta's objective), values only
-        return _log_density(ts, cfg, st, u, share_beta=True, beta_density=True)
+    def density(u):  # the shared-β density of log β (the MAP's objective), values only
+        return _log_density(ts, cfg, st, u, share_beta=True, beta_density=False)
 
     d1, d2 = _derivatives(density, u_hat)
     assert d2 < 0
@@ -146,7 +146,7 @@ def test_share_beta_map_is_the_mode_through_the_tracker(through_tracker):
     frozen = TraceSet([dataclasses.replace(t, robot=dict(t.robot, beta_r=fit.beta))
                        for t in ts], ts.game)
     d1_frozen, _ = _derivatives(lambda u: _log_density(frozen, cfg, st, u, share_beta=False,
-                                                       beta_density=True), u_hat)
+                                                       beta_density=False), u_hat)
     assert abs(d1 - d1_frozen) * sd_ref > 0.15, (d1, d1_frozen, sd_ref)
 
 

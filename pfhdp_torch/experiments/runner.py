@@ -35,7 +35,6 @@ import io
 import json
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import time
@@ -52,7 +51,7 @@ from ..config import ModelConfig, load_model, parse_model
 from ..errors import PFHDPError
 from ..game import CIRLGame
 from ..metrics import convergence_step, mean_se
-from ..outputs import atomic_write, json_bytes, write_outputs
+from ..outputs import atomic_write, json_bytes, remove_stale_staging, write_outputs
 from ..planning import value_iteration
 from ..simulate import build_agents, metrics_rows, simulate
 from ..threads import configure_threads
@@ -296,10 +295,7 @@ def remove_stale_temporaries(out: Path) -> None:
         if folder.is_dir():
             for tmp in folder.glob(".*.tmp"):
                 tmp.unlink(missing_ok=True)
-    if out.is_dir():  # staging folders of figure files (outputs.write_outputs)
-        for stage in out.glob(".*.tmp-*"):
-            if stage.is_dir():
-                shutil.rmtree(stage, ignore_errors=True)
+        remove_stale_staging(folder)  # staging folders of figure files (write_outputs)
 
 
 # -------------------------------------------------------------- executing

@@ -15,7 +15,10 @@ interval —, ``theta_posterior`` per trace, diagnostics) and ``DIR/fitted-model
 ``--plot`` also ``DIR/posterior.png`` (the figure is opt-in: every number in it is in
 ``fit.json``, and drawing it costs more than the fit on the exact path);
 ``--save-model NAME`` also writes ``models/NAME.toml`` (never over a shipped model or an
-existing file), staged with the other outputs.
+existing file), staged with the other outputs. A fit replaces the files of an earlier
+fit in ``DIR`` as a set (:data:`FIT_FILES`): its ``loo.nc``, ``posterior.png`` or
+``fitted-model-*.toml`` are removed when this fit does not write them, so ``pfhdp compare``
+never ranks a folder by an older fit.
 ``--method nuts`` runs Pyro's NUTS (``--num-chains`` chains of ``--num-warmup`` +
 ``--num-samples`` steps); ``fit.json`` then has R̂ and the bulk/tail ESS in its
 diagnostics. When every recorded action is optimal the fit warns on stderr and says so
@@ -39,6 +42,10 @@ from .._numerics import MAX_RATIONALITY
 #: posterior sd: with 2 the "posterior" is two points and its mean is meaningless)
 MIN_GRID_SIZE = 21
 _LOG_MAX_BETA = math.log(MAX_RATIONALITY)
+#: the files of one fit in its --out folder: a new fit replaces them as a set (an earlier
+#: fit's loo.nc, posterior.png or fitted-model-*.toml that it does not write are removed)
+FIT_FILES = ("fit.json", "posterior.png", "fitted-model.toml", "fitted-model-*.toml",
+             "loo.nc")
 
 
 def _grid_size(text: str) -> int:
@@ -211,7 +218,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from ..errors import PlanningError, RationalityUnidentifiedWarning
-    from ..outputs import check_output_dir, refuse_clobber, write_outputs
+    from ..outputs import check_output_dir, refuse_clobber, stale_outputs, write_outputs
     from ..threads import configure_threads
     from .datasets import load_dataset
     from .exact import build_exact_model
@@ -242,8 +249,9 @@ def run(args) -> int:
     names = ["fit.json", *(["posterior.png"] if args.plot else []),
              *([f"fitted-model-{k}.toml" for k in configs] if many
                                 else ["fitted-model.toml"]), *(["loo.nc"] if args.loo else [])]
-    for name in names:
-        refuse_clobber(out / name, "--out", inputs)
+    # the files this run writes, and those of an earlier fit in --out that it removes
+    for path in [out / n for n in names] + stale_outputs(out, FIT_FILES):
+        refuse_clobber(path, "--out", inputs)
     if save_path is not None:
         refuse_clobber(save_path, "--save-model", inputs)
     exact = build_exact_model(traces, cfg, theta_known=args.theta_known,
@@ -312,7 +320,7 @@ def run(args) -> int:
     if save_path is not None:
         text = header + next(iter(fitted.values())).to_toml()
         extra[save_path] = lambda p: p.write_text(text)
-    paths = write_outputs(out, outputs, extra=extra)
+    paths = write_outputs(out, outputs, extra=extra, replaces=FIT_FILES)
     what = cfg.name if not many else f"{len(configs)} games"
     print(f"{what}: β = {result.beta:.4g} (90% interval {result.beta_lo:.4g} – "
           f"{result.beta_hi:.4g}, {args.method}) from {len(traces)} traces, "

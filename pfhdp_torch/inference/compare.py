@@ -14,7 +14,9 @@ the unit left out, so the comparison asks how well each model predicts another e
 a ``log_likelihood`` group (variable ``traces``, dims ``chain, draw, trace``);
 ``pfhdp fit-beta --loo`` writes it as ``loo.nc``. :func:`compare_fits` loads several fit
 folders and returns ArviZ's comparison table (elpd, s.e., differences and their s.e.,
-stacking weights, p_loo, Pareto-k warnings); ``pfhdp compare`` prints it and plots it.
+stacking weights, p_loo, Pareto-k warnings); ``pfhdp compare`` prints it, and with
+``--plot FILE`` / ``--json FILE`` also draws it / writes it (both checked before any fit is
+read: writable, not a folder, not a file of the fits compared; written all or nothing).
 
 The draws are the fit's: exact for ``--method grid``, approximate for MAP (Laplace) and
 SVI (the Gaussian guide). ArviZ's Pareto k̂ flags traces whose importance weights are
@@ -24,7 +26,6 @@ unreliable; the printed table says how many.
 from __future__ import annotations
 
 import argparse
-import json
 import warnings
 from pathlib import Path
 
@@ -181,6 +182,7 @@ def compare_idata(idatas: dict, *, scale: str = "log"):
 
 
 def _plot(table, path: Path) -> None:
+    """Draw the comparison table into ``path`` (PNG; a writer for ``write_outputs``)."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(7, 1.2 + 0.5 * len(table)), layout="constrained")
@@ -198,7 +200,7 @@ def _plot(table, path: Path) -> None:
     ax.set_yticks(list(y), names)
     ax.set_xlabel("elpd_loo over traces (higher is better)")
     ax.legend(fontsize=8, loc="lower left")
-    atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    fig.savefig(path, dpi=110, format="png")
 
 
 # ---------------------------------------------------------------------------- CLI
@@ -210,15 +212,55 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "over traces: elpd, its s.e., differences to the best and weights.")
     p.add_argument("fits", nargs="+", help="fit folders (each with loo.nc)")
     p.add_argument("--labels", nargs="+", default=None, help="a name per fit")
-    p.add_argument("--plot", default="compare.png", help="plot file (default compare.png)")
-    p.add_argument("--json", default=None, help="also write the table as JSON")
+    p.add_argument("--plot", metavar="FILE", default=None,
+                   help="also draw the comparison into FILE (.png)")
+    p.add_argument("--json", metavar="FILE", default=None,
+                   help="also write the table as JSON")
     p.set_defaults(func=run)
     return p
 
 
+def _fit_files(fits) -> dict[str, Path]:
+    """``{description: path}`` of every file of the fits compared (the files of each fit
+    folder; for a ``loo.nc`` given itself, the files beside it): what no output may
+    replace."""
+    files = {}
+    for f in map(Path, fits):
+        folder = f if f.is_dir() else f.parent
+        for p in ([f] if f.is_file() else []) + (sorted(folder.iterdir()) if folder.is_dir()
+                                                  else []):
+            if p.is_file():
+                files[f"the file {p} of the fit {f}"] = p
+    return files
+
+
+def _check_outputs(args) -> dict[str, Path]:
+    """``{flag: path}`` of ``--plot`` and ``--json``, each checked before any fit is read:
+    writable, not a folder, not a file of the fits, not the other output."""
+    from ..outputs import check_output_file, refuse_clobber
+
+    outs = {flag: check_output_file(path, flag)
+            for flag, path in (("--plot", args.plot), ("--json", args.json)) if path}
+    inputs = _fit_files(args.fits)
+    for flag, path in outs.items():
+        others = {f"the {f} file {p}": p for f, p in outs.items() if f != flag}
+        refuse_clobber(path, flag, {**inputs, **others})
+    return outs
+
+
 def run(args) -> int:
-    if args.labels is not None and len(args.labels) != len(args.fits):
-        raise ValueError(f"--labels has {len(args.labels)} names for {len(args.fits)} fits")
+    """Run ``pfhdp compare`` (errors are raised as ``PFHDPError``/``ValueError``)."""
+    from ..outputs import json_bytes, write_outputs
+
+    if args.labels is not None:
+        if len(args.labels) != len(args.fits):
+            raise ValueError(f"--labels has {len(args.labels)} names for {len(args.fits)} "
+                             "fits")
+        twice = sorted({lab for lab in args.labels if args.labels.count(lab) > 1})
+        if twice:
+            raise ValueError(f"--labels names {twice[0]!r} more than once; give each fit "
+                             "its own name")
+    outs = _check_outputs(args)
     table, loos = compare_fits(args.fits, labels=args.labels)
     cols = ["rank", "elpd_loo", "se", "elpd_diff", "dse", "weight", "p_loo"]
     print(f"PSIS-LOO over {loos[table.index[0]].n_data_points} traces (higher elpd is better)")
@@ -231,12 +273,17 @@ def run(args) -> int:
     print(f"best: {best}" + "".join(
         f"; {lab}: Δelpd = {-row['elpd_diff']:.1f} ± {row['dse']:.1f}"
         for lab, row in table.iloc[1:].iterrows()))
-    plot = Path(args.plot)
-    plot.parent.mkdir(parents=True, exist_ok=True)
-    _plot(table, plot)
-    print(f"plot: {plot}")
-    if args.json:
-        out = {lab: {c: (float(row[c]) if c != "warning" else bool(row[c]))
+    writers = {}
+    if "--plot" in outs:
+        writers[outs["--plot"]] = lambda p: _plot(table, p)
+    if "--json" in outs:
+        obj = {lab: {c: (float(row[c]) if c != "warning" else bool(row[c]))
                      for c in [*cols, "warning"]} for lab, row in table.iterrows()}
-        Path(args.json).write_text(json.dumps(out, indent=2))
+        writers[outs["--json"]] = lambda p: p.write_bytes(json_bytes(obj))
+    if writers:
+        write_outputs(None, {}, extra=writers)
+    if "--plot" in outs:
+        print(f"plot: {outs['--plot']}")
+    if "--json" in outs:
+        print(f"table: {outs['--json']}")
     return 0

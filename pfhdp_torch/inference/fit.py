@@ -2,10 +2,11 @@
 
 Four methods on the Pyro model of :mod:`.model` and the likelihood of :mod:`.likelihood`:
 
-* ``"map"``: the posterior mode with an :class:`~pyro.infer.autoguide.AutoDelta` guide and
-  ``TraceEnum_ELBO`` (θ̂ summed out exactly); the 90% interval is the Laplace
-  approximation in the unconstrained coordinates (log β), at the mode refined by Newton
-  steps in those coordinates;
+* ``"map"``: the mode of the posterior density of log β (found from the
+  :class:`~pyro.infer.autoguide.AutoDelta` mode with ``TraceEnum_ELBO``, θ̂ summed out
+  exactly, refined by Newton steps in log β) and the 90% interval of the Laplace
+  approximation there: the point is the centre (in log β) of its own interval. Where the
+  log density at the interval's ends is far from the Gaussian's, a note says so;
 * ``"svi"``: an :class:`~pyro.infer.autoguide.AutoNormal` posterior (a Normal on log β);
 * ``"grid"``: the exact 1-D posterior of log β on a grid (one β for all traces);
 * ``"nuts"``: Pyro's NUTS on the unconstrained latents (log β), θ̂ summed out exactly
@@ -54,7 +55,8 @@ class FitResult:
 
     Attributes:
         method: ``"map"``, ``"svi"``, ``"grid"`` or ``"nuts"``.
-        beta: point estimate of β (MAP: the mode; SVI/grid: the posterior median); with a
+        beta: point estimate of β (MAP: exp of the mode of the posterior of log β, the
+            centre of its Laplace interval; SVI/grid/NUTS: the posterior median); with a
             per-person β, the population median exp(m).
         beta_mean, beta_lo, beta_hi: posterior mean and 90% interval (5%, 95%) of β.
         theta_posterior: p(θ̂_i | data) per trace, ``[trace, theta]``.
@@ -455,6 +457,29 @@ def _interval_normal(mu: float, sd: float) -> tuple[float, float, float, float]:
             math.exp(mu + _Z90 * sd))
 
 
+#: how far (nats) the log density at an end of the 90% Laplace interval may differ from the
+#: Gaussian's fall of z²/2 = 1.35 before a fit notes that the posterior is far from Gaussian
+GAUSSIAN_SLACK = 0.5
+
+
+def _gaussian_note(log_density, u: float, sd: float) -> list[str]:
+    """``[note]`` when the posterior of u = log β is far from the Gaussian N(u, sd²) of the
+    Laplace interval, else ``[]``: log p at the interval's ends u ∓ z·sd (z = Φ⁻¹(0.95))
+    lies below log p(u) by z²/2 for a Gaussian; a fall more than :data:`GAUSSIAN_SLACK`
+    nats off at either end is noted. ``log_density(v [1]) → 0-d``."""
+    with torch.no_grad():
+        lp = [float(log_density(torch.tensor([x], dtype=torch.float64)))
+              for x in (u - _Z90 * sd, u, u + _Z90 * sd)]
+    fall = (lp[1] - lp[0], lp[1] - lp[2])
+    gauss = _Z90 * _Z90 / 2
+    if all(math.isfinite(f) and abs(f - gauss) <= GAUSSIAN_SLACK for f in fall):
+        return []
+    return [f"the posterior of log β is far from Gaussian: at the ends of the 90% interval "
+            f"its log density lies {fall[0]:.2f} (low end) and {fall[1]:.2f} (high end) nats "
+            f"below the mode, a Gaussian's {gauss:.2f}; the Laplace interval is a rough "
+            "guide here (--method grid or nuts gives the posterior itself)"]
+
+
 def _quantiles(x: torch.Tensor) -> tuple[float, float, float, float]:
     q = torch.quantile(x.to(torch.float64), torch.tensor([0.5, 0.05, 0.95], dtype=torch.float64))
     return float(q[0]), float(x.mean()), float(q[1]), float(q[2])
@@ -729,10 +754,13 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
     if method == "map":
         v_hat, v, cov = _laplace(model, v0, notes)
         draws_u = _mvn_draws(v.double(), cov.double(), num_draws, g)
+        sd = math.sqrt(float(cov[0, 0]))
         diag["laplace_sd"] = cov.diagonal().sqrt().tolist()
-        point_trace = model.beta_per_trace(_unpack(model, v_hat))
-        point = math.exp(float(v_hat[0]))
-        _, mean, lo, hi = _interval_normal(float(v[0]), math.sqrt(float(cov[0, 0])))
+        diag["beta_density_mode"] = math.exp(float(v_hat[0]))
+        point_trace = model.beta_per_trace(_unpack(model, v))
+        point, mean, lo, hi = _interval_normal(float(v[0]), sd)
+        if not model.per_person:
+            notes.extend(_gaussian_note(lambda x: _log_joint(model, x), float(v[0]), sd))
     else:
         v_hat = v0
         draws_u = v0.double() + sd0.double() * torch.randn(num_draws, v0.shape[0], generator=g,
@@ -797,8 +825,8 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
     the tracker, and its Laplace interval.
 
     With the tracker's random numbers held fixed (``model.settings.seed``, common random
-    numbers, as for NUTS and the grid) the AutoDelta objective F(u) = log p(u, data) − u
-    (the log density of β at β = eᵘ) is a deterministic function of u = log β, smooth
+    numbers, as for NUTS and the grid) the log posterior density of u = log β,
+    F(u) = log p(u, data), is a deterministic function of u, smooth
     but for small jumps where a resampling ancestor flips (≈ 0.1 nats, F′ by ≈ 1–3, on
     ChefWorld 4 × 3 with 10 × 200 steps: the mode is defined to ≈ 5 % of the posterior
     sd, the precision the search stops at), and its derivative F′(u) comes from one
@@ -807,15 +835,15 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
     (:func:`_maximise_1d`: each step takes one gradient; the curvature is the secant
     slope of the last two gradients) from the mode of the cheap model with β_R fixed at
     the traces' recorded value (:func:`_shared_start`). The Laplace approximation is
-    N(û, (−F″(û))⁻¹) centred at the AutoDelta mode (as for the per-person shared-β
-    MAP), F″ by central differences of gradients over ± half a posterior sd (two more
+    N(û, (−F″(û))⁻¹) centred at that mode (as for every MAP: the point is the centre of its
+    interval), F″ by central differences of gradients over ± half a posterior sd (two more
     passes). On ChefWorld 4 × 3, 10 traces × 200 steps: 3–5 passes through the tracker
     instead of an optimiser's hundred."""
     seed = model.settings.seed
     dtype = model.game.dtype
 
     def f(x):
-        return _log_joint(model, x, seed=seed) - x[0]  # AutoDelta objective, [1] → 0-d
+        return _log_joint(model, x, seed=seed).reshape(())  # log-β density, [1] → 0-d
 
     losses: list[float] = []
 
@@ -850,6 +878,7 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
     sd = math.sqrt(float(cov[0, 0]))
     draws_u = u_hat + sd * torch.randn(num_draws, 1, generator=g, dtype=torch.float64)
     _, mean, lo, hi = _interval_normal(u_hat, sd)
+    notes.extend(_gaussian_note(lambda x: _log_joint(model, x, seed=seed), u_hat, sd))
     point_trace = model.beta_per_trace(_unpack(model, v_hat))
     with torch.no_grad():
         theta_post = model.theta_posterior(model.log_lik_table(point_trace, seed=seed))
@@ -862,8 +891,8 @@ def _fit_shared_map(model: BetaModel, g: torch.Generator, *, num_draws: int, pro
 
 
 def _shared_start(model: BetaModel) -> tuple[float, float | None]:
-    """A start for the shared-β search: the AutoDelta mode of the same traces with β_R
-    fixed at the recorded robot setting (one no-grad tracker run; each evaluation then
+    """A start for the shared-β search: the mode of the log-β density of the same traces
+    with β_R fixed at the recorded robot setting (one no-grad tracker run; each evaluation then
     costs a planner pass only): the best of a coarse scan of log β over the prior's ± 5
     sd, polished by :func:`_newton`. Returns ``(u₀, curvature F″(u₀) or None)``."""
     fixed = BetaModel(model.traces, model.planner, model.robot, tracker=model.settings,
@@ -872,9 +901,9 @@ def _shared_start(model: BetaModel) -> tuple[float, float | None]:
     u = torch.linspace(model.prior_loc - 5 * model.prior_scale,
                        model.prior_loc + 5 * model.prior_scale, 21, dtype=model.game.dtype)
     with torch.no_grad():
-        lp = torch.stack([_log_joint(fixed, x.reshape(1)) - x for x in u])
+        lp = torch.stack([_log_joint(fixed, x.reshape(1)) for x in u])
     v0 = u[int(lp.argmax())].reshape(1)
-    v, H, ok = _newton(fixed, v0, delta=True, steps=20)
+    v, H, ok = _newton(fixed, v0, delta=False, steps=20)
     if ok and bool(torch.isfinite(v).all()):
         return float(v[0]), float(H[0, 0])
     return float(v0[0]), None

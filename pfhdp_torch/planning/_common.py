@@ -1,5 +1,6 @@
 """Helpers shared by the depth-d planner (:mod:`.belief_q`) and its compact path
-(:mod:`.compact`): the lowest-index argmax of Eq. 4 and π_H⁰ scaled per joint action."""
+(:mod:`.compact`): the lowest-index argmax of Eq. 4, π_H⁰ scaled per joint action and the
+floor of the normaliser Z that the soft robot divides by."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import torch
 
 from .._numerics import tie_tolerance
 
-__all__ = ["first_argmax", "first_argmax_outer", "scaled_pi"]
+__all__ = ["first_argmax", "first_argmax_outer", "scaled_pi", "z_floor"]
 
 
 def first_argmax(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -42,3 +43,15 @@ def first_argmax_outer(x: torch.Tensor) -> torch.Tensor:
     # the lowest index among the (near-)maxima wins: score n − a for index a, take the max
     score = torch.arange(n, 0, -1, dtype=torch.uint8, device=x.device).unsqueeze(-1)  # [n, 1]
     return n - (ok.view(torch.uint8) * score).amax(-2).long()
+
+
+def z_floor(dtype: torch.dtype, soft_rationality: float) -> float:
+    """The floor of Z = Σ_θ b(θ) π̃(a_H | s, a_R, θ) before the soft robot's λ_R / Z:
+    ``tiny · max(1, λ_R)`` (``tiny``: the smallest normal number of ``dtype``).
+
+    Z underflows where the belief's mass sits on θ under which a_H is (numerically)
+    impossible, e.g. a concentrated particle at β = 100; with the floor ``tiny`` alone,
+    λ_R / Z overflowed to inf for λ_R > 1 and U · inf gave NaN utilities (the tracker then
+    lost those particles). With this floor λ_R / Z ≤ 1 / tiny is finite and, since
+    |U| ≤ Z · max |W⁰|, so is λ_R · U / Z."""
+    return torch.finfo(dtype).tiny * max(1.0, float(soft_rationality))

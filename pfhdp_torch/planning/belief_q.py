@@ -42,7 +42,7 @@ import torch
 
 from ..errors import PlanningError
 from ..game import CIRLGame
-from ._common import first_argmax, first_argmax_outer, scaled_pi
+from ._common import first_argmax, first_argmax_outer, scaled_pi, z_floor
 from .compact import SHIFT_RANGE, CompactTables, compact_loop, split_groups
 from .value_iteration import value_iteration
 
@@ -475,7 +475,7 @@ class BeliefSpacePlanner:
         else:
             um = belief @ m_t
         bshape = belief.shape[:-1]
-        z = um[..., L:].clamp_min(torch.finfo(um.dtype).tiny)  # Z [*G, N, AH·AR]
+        z = um[..., L:].clamp_min(z_floor(um.dtype, self.soft_rationality))  # Z [*G, N, AH·AR]
         util = um[..., :L].view(*bshape, A2, AH, AR, K) / z.view(*bshape, 1, AH, AR, 1)
         # π_R(a' | s'_k, b') over the outer a' dim (torch's softmax over a short last dim
         # is an order of magnitude slower)
@@ -663,7 +663,8 @@ class BeliefSpacePlanner:
             um = m_rows[:, :L] @ b_t  # [C, L, N]: Z > 0 does not move the argmax
             return first_argmax_outer(um.view(-1, AR, N)).view(C, -1, N)
         um = m_rows @ b_t  # [C, L + AH·AR, N]
-        z = um[:, L:].clamp_min(torch.finfo(um.dtype).tiny).view(C, AH, AR, 1, 1, N)
+        z = um[:, L:].clamp_min(z_floor(um.dtype, self.soft_rationality)).view(
+            C, AH, AR, 1, 1, N)
         # λ_R · util(s'_j, b', a') = U · (λ_R / Z): one pass over U
         u = um[:, :L].view(C, AH, AR, K, AR, N) * (self.soft_rationality / z)
         return torch.softmax(u, -2).view(C, -1, AR, N)
@@ -1043,7 +1044,8 @@ class BeliefSpacePlanner:
                 v = v * _take(game.next_prob, state)[..., None, None]
                 torch.add(r, v.sum(3), alpha=game.gamma, out=q)
         else:
-            rz = torch.clamp_min(um[:, L:], torch.finfo(um.dtype).tiny, out=ws.rz[:C])
+            rz = torch.clamp_min(um[:, L:], z_floor(um.dtype, self.soft_rationality),
+                                 out=ws.rz[:C])
             rz.reciprocal_().mul_(self.soft_rationality)  # λ_R / Z
             e = torch.mul(um[:, :L].view(C, AH, AR, K, AR, N), rz.view(C, AH, AR, 1, 1, N),
                           out=ws.e[:C])  # λ_R · util(s'_j, b'_n, a')
@@ -1171,7 +1173,7 @@ class BeliefSpacePlanner:
         m = _take(m_r, row)  # [*B, Θ, L + AH]
         um = (belief.unsqueeze(-1) * m).sum(-2)  # [*B, L + AH]
         bshape = belief.shape[:-1]
-        z = um[..., L:].clamp_min(torch.finfo(um.dtype).tiny)  # Z [*B, AH]
+        z = um[..., L:].clamp_min(z_floor(um.dtype, self.soft_rationality))  # Z [*B, AH]
         util = um[..., :L].view(*bshape, A2, AH, K) / z.view(*bshape, 1, AH, 1)
         p = torch.softmax(self.soft_rationality * util, -3).view(*bshape, A2, AH * K)
         w = _take(w_r, row)  # [*B, AH·K, AR', Θ]

@@ -38,7 +38,7 @@ import threading
 import numpy as np
 import torch
 
-from ._common import first_argmax, first_argmax_outer, scaled_pi
+from ._common import first_argmax, first_argmax_outer, scaled_pi, z_floor
 
 __all__ = ["CompactTables", "SHIFT_RANGE", "compact_loop"]
 
@@ -320,7 +320,8 @@ def _chunk(planner, tab: CompactTables, s: torch.Tensor, b: torch.Tensor, beta: 
     um = torch.matmul(m, b_t, out=arena(C, rows_m, N))
     wa = tab.w.index_select(0, s)[:, :U, :, :A]
     if soft:
-        rz = torch.clamp_min(um[:, U * A:], torch.finfo(um.dtype).tiny, out=arena(C, U, N))
+        rz = torch.clamp_min(um[:, U * A:], z_floor(um.dtype, planner.soft_rationality),
+                             out=arena(C, U, N))
         rz.reciprocal_().mul_(planner.soft_rationality)  # λ_R / Z
         e = torch.mul(um[:, :U * A].view(C, U, A, N), rz.view(C, U, 1, N),
                       out=arena(C, U, A, N))

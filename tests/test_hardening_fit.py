@@ -1,0 +1,277 @@
+"""The fitting and comparison side under hostile-but-fair use (``fit-beta``, ``compare``,
+``reproduce``, ``sweep``): outputs checked before anything is computed and never an input,
+a re-fit that replaces the earlier fit's files as a set, staging on each destination's
+file system, a MAP inside its own interval, trackers that hold at high β, SIGTERM like
+Ctrl-C, strict JSON and messages that name the place."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+import torch
+
+from pfhdp_torch.cli import main
+from pfhdp_torch.config import parse_model
+from pfhdp_torch.envs.maze import boltzmann_walks, random_layout
+from pfhdp_torch.inference import TraceSet, write_traces
+
+
+def _err(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("pfhdp: error:"), err
+    return err[0]
+
+
+# ------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def mazes(tmp_path_factory):
+    """Two small mazes (depth 0: the exact path, no tracker), their model folder and a
+    trace file of 8 walks each; a trace file of the first maze alone."""
+    d = tmp_path_factory.mktemp("mazes")
+    g = torch.Generator().manual_seed(3)
+    games, trs = {}, []
+    (d / "models").mkdir()
+    for m in range(2):
+        name = f"m{m}"
+        cfg = parse_model({"name": name, "game": {
+            "env": "maze-v0", "layout": random_layout(6, 6, seed=m), "slip": 0.1},
+            "human": {"depth": 0}})
+        (d / "models" / f"{name}.toml").write_text(cfg.to_toml())
+        games[name] = cfg.build_game(torch.float64)
+        trs += boltzmann_walks(games[name], 1.0, depth=0, num_walks=8, max_steps=20,
+                               generator=g, model=name, prefix=f"{name}-", person=f"p{m}")
+    ts = TraceSet(trs, games=games)
+    both = write_traces(d / "t.jsonl", ts)
+    one = write_traces(d / "m0.jsonl", ts.subset([i for i, k in enumerate(ts.game_keys)
+                                                  if k == "m0"]))
+    return {"dir": d, "models": d / "models", "both": both, "one": one}
+
+
+def _fit(mazes, out, *extra, traces=None):
+    return main(["fit-beta", str(traces or mazes["both"]), "--models", str(mazes["models"]),
+                 "--method", "grid", "--grid-size", "21", "--no-progress", "--out", str(out),
+                 *extra])
+
+
+@pytest.fixture(scope="module")
+def fits(mazes, tmp_path_factory):
+    """Two fit folders with loo.nc (depth 0 and depth 1 read of the same traces)."""
+    d = tmp_path_factory.mktemp("fits")
+    assert _fit(mazes, d / "d0", "--loo", "--depth", "0") == 0
+    assert _fit(mazes, d / "d1", "--loo", "--depth", "1") == 0
+    return d / "d0", d / "d1"
+
+
+def _snapshot(*folders) -> dict:
+    return {p: p.read_bytes() for f in folders for p in sorted(Path(f).iterdir())}
+
+
+# ------------------------------------------------- 1: compare's output paths
+@pytest.mark.parametrize("flag, target", [("--plot", "loo.nc"), ("--json", "fit.json"),
+                                          ("--plot", "fitted-model-m0.toml")])
+def test_compare_never_overwrites_a_fit(fits, capsys, monkeypatch, flag, target):
+    import pfhdp_torch.inference.compare as compare
+
+    monkeypatch.setattr(compare, "compare_fits", lambda *a, **k: pytest.fail("computed"))
+    d0, d1 = fits
+    before = _snapshot(d0, d1)
+    assert main(["compare", str(d0), str(d1), flag, str(d1 / target)]) == 2
+    msg = _err(capsys)
+    assert f"{flag} '{d1 / target}' would overwrite the file {d1 / target}" in msg
+    assert capsys.readouterr().out == ""  # refused before the table
+    assert _snapshot(d0, d1) == before
+
+
+def test_compare_output_problems_come_first(fits, tmp_path, capsys, monkeypatch):
+    import pfhdp_torch.inference.compare as compare
+
+    monkeypatch.setattr(compare, "compare_fits", lambda *a, **k: pytest.fail("computed"))
+    d0, d1 = fits
+    args = ["compare", str(d0), str(d1)]
+    assert main([*args, "--plot", "/proc/x.png"]) == 2
+    assert "--plot '/proc/x.png': cannot write" in _err(capsys)
+    assert main([*args, "--json", str(tmp_path)]) == 2
+    assert "--json" in (msg := _err(capsys)) and "is a folder" in msg
+    same = str(tmp_path / "c.out")
+    assert main([*args, "--plot", same, "--json", same]) == 2
+    assert "would overwrite the --json file" in _err(capsys)
+    assert main([*args, "--labels", "a", "a"]) == 2
+    assert "--labels names 'a' more than once" in _err(capsys)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_compare_without_plot_writes_nothing(fits, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "compare.png").write_bytes(b"mine")
+    d0, d1 = fits
+    assert main(["compare", str(d0), str(d1)]) == 0
+    assert "PSIS-LOO over 16 traces" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["compare.png"]
+    assert (tmp_path / "compare.png").read_bytes() == b"mine"
+    assert main(["compare", str(d0), str(d1), "--plot", "c.png", "--json", "c.json"]) == 0
+    assert (tmp_path / "c.png").stat().st_size > 0
+    table = json.loads((tmp_path / "c.json").read_text())  # strict JSON
+    assert set(table) == {"d0", "d1"}
+
+
+# ------------------------------------------------- 2: a re-fit replaces the set
+def test_refit_replaces_the_earlier_fits_files(mazes, tmp_path, capsys):
+    out = tmp_path / "fit"
+    assert _fit(mazes, out, "--loo", "--plot", "--depth", "0") == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "fit.json", "fitted-model-m0.toml", "fitted-model-m1.toml", "loo.nc", "posterior.png"]
+    # depth 1, no --loo, no --plot, one game: nothing of the first fit is left
+    rc = main(["fit-beta", str(mazes["one"]), "--model", str(mazes["models"] / "m0.toml"),
+               "--method", "grid", "--grid-size", "21", "--depth", "1", "--no-progress",
+               "--out", str(out)])
+    assert rc == 0
+    assert sorted(p.name for p in out.iterdir()) == ["fit.json", "fitted-model.toml"]
+    assert json.loads((out / "fit.json").read_text())["settings"]["depth"] == 1
+    capsys.readouterr()
+    assert main(["compare", str(out), str(out)]) == 2
+    assert "no loo.nc (fit it with pfhdp fit-beta … --loo)" in _err(capsys)
+
+
+def test_refit_never_removes_its_own_input(mazes, tmp_path, capsys):
+    out = tmp_path / "fit"
+    assert _fit(mazes, out) == 0
+    model = out / "fitted-model-m0.toml"  # the user's model file under a fit's file name
+    model.write_bytes((mazes["models"] / "m0.toml").read_bytes())
+    before = _snapshot(out)
+    # a one-game fit writes fitted-model.toml and would remove fitted-model-m0.toml
+    rc = main(["fit-beta", str(mazes["one"]), "--model", str(model), "--method", "grid",
+               "--grid-size", "21", "--no-progress", "--out", str(out)])
+    assert rc == 2
+    assert f"--out '{model}' would overwrite the model file {model}" in _err(capsys)
+    assert _snapshot(out) == before
+
+
+# ------------------------------------------------- 5: staging on each file system
+def test_outputs_are_staged_on_their_own_file_system(tmp_path, monkeypatch):
+    """``--traces`` on another file system that is full: the traces fail while they are
+    staged there, before any file is renamed into --out (copying them across at the end
+    would have replaced --out first)."""
+    if not Path("/dev/shm").is_dir() or os.stat("/dev/shm").st_dev == tmp_path.stat().st_dev:
+        pytest.skip("needs /dev/shm on another file system")
+    other = Path(tempfile.mkdtemp(dir="/dev/shm"))
+    try:
+        full = os.stat(other).st_dev
+        real_write = sys.modules["pfhdp_torch.inference.traces"].write_traces
+        real_copy = shutil.copyfile
+
+        def on_full(path):
+            return os.stat(Path(path).parent).st_dev == full
+
+        def write(path, *a, **k):
+            if on_full(path):
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return real_write(path, *a, **k)
+
+        def copy(src, dst, *a, **k):
+            if on_full(dst):
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return real_copy(src, dst, *a, **k)
+
+        monkeypatch.setattr("pfhdp_torch.inference.traces.write_traces", write)
+        monkeypatch.setattr(shutil, "copyfile", copy)
+        out = tmp_path / "run"
+        rc = main(["simulate", "chefworld-4x3", "--steps", "4", "--seeds", "1",
+                   "--no-progress", "--out", str(out), "--traces", str(other / "t.jsonl")])
+        assert rc == 2
+        assert not out.exists() and list(tmp_path.iterdir()) == []
+        assert list(other.iterdir()) == []  # no staging folder left there either
+    finally:
+        shutil.rmtree(other, ignore_errors=True)
+
+
+def test_a_full_disk_names_the_output_file(tmp_path, capsys, monkeypatch):
+    def full(path, *a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(sys.modules["pfhdp_torch.simulate"], "write_csv", full)
+    out = tmp_path / "run"
+    assert main(["simulate", "chefworld-4x3", "--steps", "3", "--seeds", "1",
+                 "--no-progress", "--out", str(out)]) == 2
+    assert _err(capsys) == (f"pfhdp: error: cannot write '{out / 'metrics.csv'}': "
+                            "No space left on device")
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------- 4: trackers at high β
+@pytest.mark.parametrize("beta", ["1e3", "1e6"])
+def test_simulate_at_high_beta_keeps_its_particles(tmp_path, beta):
+    out = tmp_path / "run"
+    assert main(["simulate", "chefworld-4x3", "--beta", beta, "--steps", "12", "--seeds", "3",
+                 "--no-progress", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["final_belief_true"]["mean"] > 0.9
+
+
+def test_concentrated_particles_at_high_beta_plan_as_one_belief():
+    """The depth-1 planner's many-belief path (a particle set) gives the numbers of its
+    one-belief path at a belief concentrated on one θ at β = 100, where Z underflows: the
+    soft robot's λ_R / Z overflowed to inf there and U · inf gave NaN utilities."""
+    from pfhdp_torch.config import load_model
+    from pfhdp_torch.simulate import build_agents
+
+    agents = build_agents(load_model("chefworld-4x3"), algo="pfhdp", beta=100.0)
+    robot = agents.robot
+    b = torch.tensor([1.0, 0.0, 0.0, 2.7e-38])
+    s = torch.tensor([20])
+    with torch.no_grad():
+        one = robot.planner.evaluate_grouped(s, b.view(1, 1, 4), robot.beta_r)
+        many = robot.planner.evaluate_grouped(s, b.expand(1, 8, 4).contiguous(), robot.beta_r)
+    # log π_H = β (Q − log Σ e^{βQ}/β) carries β = 100 times Q's float32 round-off
+    for name, tol in (("util", 1e-5), ("w", 1e-5), ("log_pi_h", 100 * 1e-6)):
+        x, y = getattr(many, name), getattr(one, name)
+        assert bool(torch.isfinite(x).all()), name
+        torch.testing.assert_close(x, y.expand_as(x), rtol=1e-5, atol=tol)
+
+
+# ------------------------------------------------- 3: a MAP inside its own interval
+@pytest.mark.slow
+def test_map_point_is_the_centre_of_its_interval_and_skew_is_noted(tmp_path):
+    """The issue's case (ChefWorld 4 × 3, 2 traces × 8 steps at β = 2): the MAP reported
+    β = 0.3765 (the mode of the β density) with the Laplace interval 0.5686–8.355 in log
+    β around another point. Now the point is the log-β mode, the centre of its interval,
+    and the skewed posterior is noted."""
+    from pfhdp_torch import fit_beta, load_model, read_traces
+
+    traces = tmp_path / "tiny.jsonl"
+    assert main(["simulate", "chefworld-4x3", "--beta", "2", "--steps", "8", "--seeds", "2",
+                 "--no-progress", "--out", str(tmp_path / "sim"), "--traces",
+                 str(traces)]) == 0
+    cfg = load_model("chefworld-4x3")
+    res = fit_beta(read_traces(traces, cfg.build_game()), cfg, method="map")
+    assert res.beta_lo < res.beta < res.beta_hi
+    assert res.beta == pytest.approx((res.beta_lo * res.beta_hi) ** 0.5, rel=1e-9)
+    assert any("far from Gaussian" in n for n in res.notes), res.notes
+    assert res.diagnostics["beta_density_mode"] < res.beta
+
+
+@pytest.mark.parametrize("walks", [1, 8])
+def test_map_point_is_the_centre_of_its_interval_on_the_exact_path(mazes, walks):
+    """The point is the log-β mode, the centre (in log β) of its Laplace interval; with one
+    walk of 4 moves the posterior is skewed and a note says so, with 8 walks it is not and
+    the Laplace interval is within 15 % of the exact (grid) one."""
+    from pfhdp_torch import fit_beta
+    from pfhdp_torch.inference.datasets import load_dataset
+
+    data = load_dataset([mazes["one"]], models_dir=mazes["models"])
+    ts = data.traces.subset(range(walks))
+    res = fit_beta(ts, data.configs, method="map")
+    assert res.beta_lo < res.beta < res.beta_hi
+    assert res.beta == pytest.approx((res.beta_lo * res.beta_hi) ** 0.5, rel=1e-9)
+    skewed = any("far from Gaussian" in n for n in res.notes)
+    assert skewed == (walks == 1), res.notes
+    if not skewed:
+        grid = fit_beta(ts, data.configs, method="grid")
+        assert res.beta_lo == pytest.approx(grid.beta_lo, rel=0.15)
+        assert res.beta_hi == pytest.approx(grid.beta_hi, rel=0.15)
