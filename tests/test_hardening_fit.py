@@ -275,3 +275,39 @@ def test_map_point_is_the_centre_of_its_interval_on_the_exact_path(mazes, walks)
         grid = fit_beta(ts, data.configs, method="grid")
         assert res.beta_lo == pytest.approx(grid.beta_lo, rel=0.15)
         assert res.beta_hi == pytest.approx(grid.beta_hi, rel=0.15)
+
+
+@pytest.fixture(scope="module")
+def high_beta_traces(tmp_path_factory):
+    """Traces of 2 episodes × 6 steps simulated at β = 10³ and at β = 10⁶."""
+    d = tmp_path_factory.mktemp("high")
+    files = {}
+    for beta in ("1e3", "1e6"):
+        files[beta] = d / f"t{beta}.jsonl"
+        assert main(["simulate", "chefworld-4x3", "--beta", beta, "--steps", "6", "--seeds",
+                     "2", "--no-progress", "--out", str(d / beta), "--traces",
+                     str(files[beta])]) == 0
+    return files
+
+
+@pytest.mark.parametrize("method", ["grid", pytest.param("nuts", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("beta", ["1e3", "1e6"])
+def test_share_beta_fits_at_high_beta(high_beta_traces, method, beta):
+    """--share-beta runs the tracker at every β of the fit (β_R = β): at β = 10³ and 10⁶
+    (prior centred there) it keeps its particles and the estimate is finite, near the
+    prior's centre or above (every action is optimal: the likelihood rises with β)."""
+    import math
+    import warnings
+
+    from pfhdp_torch import RationalityUnidentifiedWarning, fit_beta, load_model, read_traces
+
+    cfg = load_model("chefworld-4x3")
+    ts = read_traces(high_beta_traces[beta], cfg.build_game())
+    kw = {"grid_size": 9} if method == "grid" else {"num_warmup": 3, "num_samples": 4,
+                                                     "num_chains": 1}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RationalityUnidentifiedWarning)
+        res = fit_beta(ts, cfg, method=method, share_beta=True, num_particles=10,
+                       prior_loc=math.log(float(beta)), prior_scale=0.5, **kw)
+    assert math.isfinite(res.beta) and res.beta > 0.2 * float(beta)
+    assert 0 < res.beta_lo <= res.beta <= res.beta_hi < math.inf

@@ -1090,7 +1090,12 @@ def traces_from_result(result, *, game: CIRLGame, model: str | None = None,
 
     robot_meta, tracker_meta = {}, {}
     if robot is not None:
-        robot_meta = {"beta_r": float(robot.beta_r), "depth": int(robot.planner.depth),
+        # β_R is stored as log β_R: exp gives back 1e6 as 1000000.19 in float32, which the
+        # reader would refuse as above the largest rationality; the bound is what was set
+        beta_r = float(robot.beta_r)
+        if MAX_RATIONALITY < beta_r <= MAX_RATIONALITY * (1 + 1e-6):
+            beta_r = MAX_RATIONALITY
+        robot_meta = {"beta_r": beta_r, "depth": int(robot.planner.depth),
                       "soft_rationality": float(robot.soft_rationality),
                       "human_model": robot.human_model}
     if isinstance(tracker, BeliefTracker):
