@@ -6,13 +6,16 @@ Bad arguments or a malformed model file print one line ``pfhdp: error: …`` and
 with code 2; nothing is written then. Output paths are checked before the computation;
 every output (including ``--traces``) is staged and renamed into place only at the end.
 Ctrl-C prints one line ``pfhdp: interrupted`` and exits with code 130, leaving no
-half-written file.
+half-written file; SIGTERM (what batch schedulers send) is handled the same way, with
+``pfhdp: terminated`` and exit code 143 (128 + 15).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from functools import partial
 
 from ._argtypes import add_device_option, add_run_options
@@ -193,9 +196,21 @@ def _simulate(args) -> int:
     return 0
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread as Ctrl-C raises ``KeyboardInterrupt``: every
+    ``finally`` on the way out runs (staging folders are removed, Ray is shut down)."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     from .errors import PFHDPError
 
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         first = (sys.argv[1:] if argv is None else argv)[:1]
         parser = build_parser(first[0] if first else None)
@@ -203,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "simulate":
             return _simulate(args)
         return args.func(args)
+    except _Terminated:
+        print("pfhdp: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         # every output is staged and renamed only when complete: nothing half-written
         print("pfhdp: interrupted", file=sys.stderr)
@@ -211,6 +229,9 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(str(exc).split())
         print(f"pfhdp: error: {msg}", file=sys.stderr)
         return 2
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":

@@ -239,9 +239,9 @@ def test_planning_errors_name_the_model_file(tmp_path, capsys, monkeypatch):
 
 
 # ------------------------------------------------------------- B: Ctrl-C
-def _interrupted(args, cwd, wait_for: bytes, timeout=180):
-    """Run the CLI with stderr on a terminal (progress bars on), send SIGINT once
-    ``wait_for`` appeared there, return (exit code, terminal text)."""
+def _interrupted(args, cwd, wait_for: bytes, timeout=180, sig=signal.SIGINT):
+    """Run the CLI with stderr on a terminal (progress bars on), send ``sig`` (Ctrl-C's
+    SIGINT) once ``wait_for`` appeared there, return (exit code, terminal text)."""
     import fcntl
     import pty
     import struct
@@ -274,7 +274,7 @@ def _interrupted(args, cwd, wait_for: bytes, timeout=180):
             read(0.2)
         assert wait_for in buf, buf[-2000:]
         time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         proc.wait(timeout=timeout)
         while read(0.2) and proc.poll() is None:
             pass
@@ -288,11 +288,11 @@ def _interrupted(args, cwd, wait_for: bytes, timeout=180):
     return proc.returncode, buf.decode(errors="replace")
 
 
-def _one_line(text: str) -> None:
+def _one_line(text: str, line: str = "pfhdp: interrupted") -> None:
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text[-3000:]
     lines = [ln.split("\r")[-1].strip() for ln in text.replace("\r\n", "\n").split("\n")]
     lines = [ln for ln in lines if ln and "|" not in ln]  # progress bars contain '|'
-    assert lines == ["pfhdp: interrupted"], lines
+    assert lines == [line], lines
 
 
 def test_ctrl_c_in_simulate(tmp_path):

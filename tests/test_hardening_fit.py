@@ -10,6 +10,7 @@ import errno
 import json
 import os
 import shutil
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -311,3 +312,55 @@ def test_share_beta_fits_at_high_beta(high_beta_traces, method, beta):
                        prior_loc=math.log(float(beta)), prior_scale=0.5, **kw)
     assert math.isfinite(res.beta) and res.beta > 0.2 * float(beta)
     assert 0 < res.beta_lo <= res.beta <= res.beta_hi < math.inf
+
+
+# ------------------------------------------------- 9: SIGTERM like Ctrl-C
+def test_sigterm_in_fit_beta(tmp_path, high_beta_traces):
+    from test_hardening import _interrupted, _one_line
+
+    rc, text = _interrupted(["fit-beta", str(high_beta_traces["1e3"]), "--model",
+                             "chefworld-4x3", "--method", "map", "--steps", "100000",
+                             "--out", "fit"], tmp_path, b"fit-beta map", sig=signal.SIGTERM)
+    assert rc == 143
+    _one_line(text, "pfhdp: terminated")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_while_writing_removes_the_staging_folder(tmp_path):
+    """SIGTERM while an output is half-written in its staging folder: one line, exit code
+    143 and nothing left (the default action killed the process and left the folder)."""
+    import subprocess
+    import time
+
+    script = tmp_path / "slow_write.py"
+    script.write_text(
+        "import sys, time\n"
+        "import pfhdp_torch.simulate\n"
+        "mod = sys.modules['pfhdp_torch.simulate']\n"
+        "def slow(path, rows):\n"
+        "    path.write_text('half a file')\n"
+        "    print('writing', file=sys.stderr, flush=True)\n"
+        "    time.sleep(120)\n"
+        "mod.write_csv = slow\n"
+        "from pfhdp_torch.cli import main\n"
+        "sys.exit(main(['simulate', 'chefworld-4x3', '--steps', '2', '--seeds', '1',\n"
+        "               '--no-progress', '--out', 'run']))\n")
+    work = tmp_path / "work"
+    work.mkdir()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen([sys.executable, str(script)], cwd=work, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr.readline().strip() == "writing"
+        assert [p.name.startswith(".pfhdp-staging-") for p in work.iterdir()] == [True]
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=60) == 143
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    assert rest.strip().splitlines() == ["pfhdp: terminated"], rest
+    assert list(work.iterdir()) == []
