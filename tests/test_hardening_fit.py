@@ -71,7 +71,8 @@ def fits(mazes, tmp_path_factory):
 
 
 def _snapshot(*folders) -> dict:
-    return {p: p.read_bytes() for f in folders for p in sorted(Path(f).iterdir())}
+    return {p: p.read_bytes() for f in folders for p in sorted(Path(f).iterdir())
+            if p.is_file()}
 
 
 # ------------------------------------------------- 1: compare's output paths
@@ -315,12 +316,12 @@ def test_share_beta_fits_at_high_beta(high_beta_traces, method, beta):
 
 
 # ------------------------------------------------- 9: SIGTERM like Ctrl-C
-def test_sigterm_in_fit_beta(tmp_path, high_beta_traces):
+def test_sigterm_in_fit_beta(tmp_path, mazes):
     from test_hardening import _interrupted, _one_line
 
-    rc, text = _interrupted(["fit-beta", str(high_beta_traces["1e3"]), "--model",
-                             "chefworld-4x3", "--method", "map", "--steps", "100000",
-                             "--out", "fit"], tmp_path, b"fit-beta map", sig=signal.SIGTERM)
+    rc, text = _interrupted(["fit-beta", str(mazes["both"]), "--models", str(mazes["models"]),
+                             "--method", "svi", "--per-person", "--steps", "100000",
+                             "--out", "fit"], tmp_path, b"fit-beta svi", sig=signal.SIGTERM)
     assert rc == 143
     _one_line(text, "pfhdp: terminated")
     assert list(tmp_path.iterdir()) == []
@@ -352,7 +353,7 @@ def test_sigterm_while_writing_removes_the_staging_folder(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stderr.readline().strip() == "writing"
-        assert [p.name.startswith(".pfhdp-staging-") for p in work.iterdir()] == [True]
+        assert [p.name.startswith(".") for p in work.iterdir()] == [True]  # the staging
         time.sleep(0.2)
         proc.send_signal(signal.SIGTERM)
         rest = proc.stderr.read()
@@ -364,3 +365,104 @@ def test_sigterm_while_writing_removes_the_staging_folder(tmp_path):
         proc.stderr.close()
     assert rest.strip().splitlines() == ["pfhdp: terminated"], rest
     assert list(work.iterdir()) == []
+
+
+# ------------------------------------------------- 8: records that do not lie
+def _strict_json(path: Path):
+    def bad(name):
+        raise ValueError(f"{path}: {name} is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=bad)
+
+
+def test_nuts_with_one_chain_writes_strict_json(mazes, tmp_path):
+    out = tmp_path / "fit"
+    assert main(["fit-beta", str(mazes["one"]), "--models", str(mazes["models"]), "--method",
+                 "nuts", "--num-chains", "1", "--num-warmup", "10", "--num-samples", "4",
+                 "--no-progress", "--out", str(out)]) == 0
+    fit = _strict_json(out / "fit.json")
+    assert fit["diagnostics"]["r_hat"] is None
+    assert any("R̂ needs at least 2 chains" in n for n in fit["notes"])
+
+
+def test_json_files_are_strict():
+    from pfhdp_torch.outputs import json_bytes
+
+    text = json_bytes({"a": float("nan"), "b": [1.0, float("inf")], "c": {"d": -float("inf")}})
+    assert json.loads(text, parse_constant=pytest.fail) == {"a": None, "b": [1.0, None],
+                                                            "c": {"d": None}}
+
+
+def test_nuts_with_fewer_than_four_draws_is_refused_up_front(mazes, tmp_path, capsys,
+                                                           monkeypatch):
+    import pfhdp_torch.inference.fit as fit_mod
+    from pfhdp_torch import FitError, fit_beta
+    from pfhdp_torch.inference.datasets import load_dataset
+
+    with pytest.raises(SystemExit) as exc:
+        main(["fit-beta", str(mazes["one"]), "--models", str(mazes["models"]), "--method",
+              "nuts", "--num-samples", "3", "--out", str(tmp_path / "f")])
+    assert exc.value.code == 2
+    assert "argument --num-samples: NUTS needs at least 4 draws per chain" in _err(capsys)
+    data = load_dataset([mazes["one"]], models_dir=mazes["models"])
+    monkeypatch.setattr(fit_mod, "_fit", lambda *a, **k: pytest.fail("sampled"))
+    with pytest.raises(FitError, match="NUTS needs at least 4 draws per chain"):
+        fit_beta(data.traces, data.configs, method="nuts", num_samples=3)
+    assert not (tmp_path / "f").exists()
+
+
+def test_a_smoke_run_never_replaces_a_full_run(tmp_path, capsys, monkeypatch):
+    import pfhdp_torch.experiments.runner as runner
+
+    monkeypatch.setattr(runner, "run_units", lambda *a, **k: pytest.fail("computed"))
+    out = tmp_path / "paper"
+    (out / "2a").mkdir(parents=True)
+    (out / "2a" / "manifest.json").write_text(json.dumps({"figure": "2a", "smoke": False}))
+    (out / "claims.md").write_text("the full run's claims\n")
+    before = _snapshot(out, out / "2a")
+    assert main(["reproduce", "--figure", "4b", "--smoke", "--out", str(out)]) == 2
+    msg = _err(capsys)
+    assert f"'{out}' holds the full run of Fig. 2a" in msg and "--smoke" in msg
+    with pytest.raises(ValueError, match="holds the full run of Fig. 2a"):
+        runner.reproduce(["4b"], out=out, seeds=2, smoke=True, progress=False)
+    assert _snapshot(out, out / "2a") == before
+
+
+def test_smoke_notebooks_default_to_their_own_folder(monkeypatch):
+    """The figure notebooks under SMOKE_TEST (without PFHDP_NOTEBOOK_OUT) write into another
+    folder than their full runs."""
+    repo = Path(__file__).resolve().parents[1]
+    monkeypatch.delenv("PFHDP_NOTEBOOK_OUT", raising=False)
+    for nb in sorted((repo / "notebooks").glob("fig*.ipynb")):
+        cells = [c for c in json.loads(nb.read_text())["cells"] if c["cell_type"] == "code"]
+        setup = "".join(cells[0]["source"]).replace(
+            "from IPython.display import Image, Markdown, display\n", "")
+        setup = setup.replace("from pfhdp_torch.experiments import figure_report, reproduce\n",
+                              "")
+        outs = {}
+        for smoke in ("", "1"):
+            monkeypatch.setenv("SMOKE_TEST", smoke)
+            ns: dict = {}
+            exec(compile(setup, str(nb), "exec"), ns)  # noqa: S102
+            outs[smoke] = ns["OUT"]
+        assert outs[""] != outs["1"], nb.name
+
+
+def test_the_sweep_manifest_records_the_model_the_units_ran_with(tmp_path):
+    from pfhdp_torch.config import load_model
+    from pfhdp_torch.experiments.sweep import sweep
+
+    model = tmp_path / "mine.toml"
+    cfg = load_model("chefworld-4x3")
+    model.write_text(cfg.to_toml())
+    ran_with = model.read_text()
+    spec = tmp_path / "spec.toml"
+    spec.write_text('name = "edit"\nseeds = 1\nsteps = 2\n[grid]\nmodel = ["mine.toml"]\n'
+                    'algo = ["pfhdp"]\n')
+
+    def edit(unit, path):  # the model file is edited while the sweep runs
+        model.write_text(ran_with.replace("beta = 1.0", "beta = 7.0"))
+
+    run = sweep(spec, out=tmp_path / "out", progress=False, on_unit_done=edit)
+    manifest = _strict_json(run.files["manifest.json"])
+    assert manifest["model_files"]["mine.toml"] == ran_with

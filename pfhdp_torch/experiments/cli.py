@@ -96,11 +96,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from ..outputs import check_output_dir
     from ..resources import check_limits
-    from .runner import estimate_reproduce, reproduce
+    from .runner import estimate_reproduce, refuse_smoke_over_full_run, reproduce
 
     seeds = args.seeds if args.seeds is not None else (2 if args.smoke else 10)
-    check_output_dir(args.out, "--out")
+    out = check_output_dir(args.out, "--out")
     figs = args.figure or ["all"]
+    if args.smoke:  # a smoke run never replaces a full run's figures
+        refuse_smoke_over_full_run(out)
     executor = _executor(args)
     check_limits(estimate_reproduce(figs, seeds=seeds, smoke=args.smoke), force=args.force,
                  where="pfhdp reproduce")

@@ -48,7 +48,7 @@ import tomllib
 import torch
 
 from ..config import ModelConfig, load_model, parse_model
-from ..errors import PFHDPError
+from ..errors import OutputPathError, PFHDPError
 from ..game import CIRLGame
 from ..metrics import convergence_step, mean_se
 from ..outputs import atomic_write, json_bytes, remove_stale_staging, write_outputs
@@ -81,6 +81,7 @@ __all__ = [
     "model_with_overrides",
     "package_versions",
     "progress_bar",
+    "refuse_smoke_over_full_run",
     "remove_stale_temporaries",
     "reproduce",
     "run_unit",
@@ -626,6 +627,8 @@ def reproduce(
     if not seed_list:
         raise ValueError("need at least one seed")
     out = Path(out)
+    if smoke:
+        refuse_smoke_over_full_run(out)
     remove_stale_temporaries(out)
     specs = figures(smoke=smoke)
     check = UnitVerifier(seed_list)
@@ -650,6 +653,26 @@ def reproduce(
     return runs
 
 
+def refuse_smoke_over_full_run(out: Path, names: Iterable[str] = FIGURE_NAMES) -> None:
+    """Refuse a smoke run into a folder that holds a full run of one of ``names``: it would
+    replace that figure's files and ``claims.md`` with the smoke sizes'.
+
+    Raises:
+        OutputPathError: naming the folder and the figure.
+    """
+    for name in names:
+        manifest = out / name / "manifest.json"
+        try:
+            smoke = json.loads(manifest.read_text()).get("smoke", True)
+        except (OSError, ValueError, AttributeError):
+            continue  # no figure here (or not one this runner wrote): nothing to lose
+        if smoke is False:
+            raise OutputPathError(
+                f"{str(out)!r} holds the full run of Fig. {name} ({manifest}); a "
+                "--smoke run there would replace its figures and claims.md; give the smoke "
+                f"run its own folder (e.g. {str(out)!r} + '-smoke')")
+
+
 def progress_bar(total: int, desc: str, enabled: bool):
     """A tqdm bar on stderr, shown only on a terminal (no bars in logs)."""
     from tqdm import tqdm
@@ -666,7 +689,9 @@ def _reproduce_figure(fig: Figure, out: Path, seeds: list[int], smoke: bool,
 
     t0 = time.perf_counter()
     paths = [unit_path(out, u, seeds, getattr(executor, "device", None)) for u in fig.units]
-    todo = [UnitJob(u, unit_config(u), p) for u, p in zip(fig.units, paths)
+    # the model files as read now: what the units run with and what the manifest records
+    cfgs = {u.key: unit_config(u) for u in fig.units}
+    todo = [UnitJob(u, cfgs[u.key], p) for u, p in zip(fig.units, paths)
             if not check.intact(u, p)]
     reused = [u for u, p in zip(fig.units, paths) if check.known[p] is None]
     with progress_bar(sum(j.unit.steps for j in todo), f"Fig. {fig.name}", progress) as bar:
@@ -676,7 +701,8 @@ def _reproduce_figure(fig: Figure, out: Path, seeds: list[int], smoke: bool,
         check.known[job.path] = None
     data = [load_unit(p, u) for u, p in zip(fig.units, paths)]
     unit_seconds = dict(zip([u.key for u in fig.units], recorded_seconds(paths)))
-    _write_figure(out / fig.name, fig, data, paths, seeds, smoke, draw_figure)
+    _write_figure(out / fig.name, fig, data, paths, seeds, smoke, draw_figure,
+                  {u.model: cfgs[u.key] for u in fig.units})
     seconds = time.perf_counter() - t0
     computed = [j.unit for j in todo]
     atomic_write(out / fig.name / "timings.json", json_bytes(
@@ -696,12 +722,12 @@ def recorded_seconds(paths: Sequence[Path], key: str = "seconds") -> list[float 
 
 
 def _write_figure(folder: Path, fig: Figure, data: list[UnitData], paths: list[Path],
-                  seeds: list[int], smoke: bool, draw_figure) -> None:
-    """metrics.csv, summary.json, manifest.json and figure.png of one figure."""
+                  seeds: list[int], smoke: bool, draw_figure, cfgs: dict) -> None:
+    """metrics.csv, summary.json, manifest.json and figure.png of one figure; ``cfgs``:
+    ``{model: ModelConfig}`` as the units were given them."""
     texts = [p.read_bytes() for p in paths]
     header, _, _ = texts[0].partition(b"\n")
     body = b"".join(t.partition(b"\n")[2] for t in texts)
-    cfgs = {u.model: unit_config(u) for u in fig.units}
     manifest = {
         "figure": fig.name,
         "caption": fig.caption,

@@ -44,7 +44,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import tomllib
@@ -132,6 +132,9 @@ class SweepSpec:
         resources: per task, in Ray's names (``num_cpus``, ``num_gpus``, ``memory`` bytes).
         cells: the grid's points, models outermost, then algorithms, then the keys in
             file order (the last varies fastest).
+        model_files: ``{[grid] model entry: its model file as TOML}``, as read when the spec
+            was loaded: what the units run with, and what the manifest records (a file
+            edited during the sweep changes neither).
     """
 
     name: str
@@ -142,6 +145,7 @@ class SweepSpec:
     axes: dict
     resources: dict
     cells: tuple[SweepCell, ...]
+    model_files: dict = field(default_factory=dict)
 
     @property
     def keys(self) -> list[str]:
@@ -194,7 +198,8 @@ def parse_sweep(data: dict, *, path: Path | None = None, text: str = "") -> Swee
     base = {m: _base_model(m, path, fail) for m in axes["model"]}
     cells = _expand(axes, base, steps, fail)
     return SweepSpec(name=name, path=path, text=text, seeds=seeds, steps=steps, axes=axes,
-                     resources=resources, cells=cells)
+                     resources=resources, cells=cells,
+                     model_files={m: c.to_toml() for m, c in base.items()})
 
 
 def _seeds(v, fail) -> tuple[int, ...]:
@@ -508,7 +513,6 @@ def _write_results(out: Path, spec: SweepSpec, data: list[UnitData], paths: list
                    ) -> dict[str, Path]:
     texts = [p.read_bytes() for p in paths]
     header, rows, records = _summary_rows(spec, data, paths)
-    base_models = {c.values["model"]: c.unit.model for c in spec.cells}
     manifest = {
         "sweep": spec.name,
         "spec_file": str(spec.path) if spec.path else None,
@@ -521,7 +525,7 @@ def _write_results(out: Path, spec: SweepSpec, data: list[UnitData], paths: list
                    "steps": c.unit.steps, "file": os.path.relpath(p, out),
                    "sha256": hashlib.sha256(t).hexdigest()}
                   for c, p, t in zip(spec.cells, paths, texts)],
-        "model_files": {m: load_model(ref).to_toml() for m, ref in base_models.items()},
+        "model_files": dict(spec.model_files),
         "versions": package_versions(),
         "git": git_state(),
         "torch_num_threads": 1,

@@ -60,7 +60,7 @@ __all__ = ["add_parser", "run"]
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``fit-beta`` on the ``pfhdp`` subcommand parser."""
-    from .fit import METHODS
+    from .fit import METHODS, MIN_NUTS_SAMPLES
 
     p = subparsers.add_parser(
         "fit-beta", help="fit the human's rationality β (and θ̂) to recorded traces",
@@ -109,8 +109,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"grid points (≥ {MIN_GRID_SIZE}; default 201, 41 with --share-beta)")
     p.add_argument("--num-warmup", type=_positive_int, default=500,
                    help="NUTS warm-up steps per chain (default 500)")
-    p.add_argument("--num-samples", type=_positive_int, default=500,
-                   help="NUTS draws kept per chain (default 500)")
+    p.add_argument("--num-samples", type=_nuts_samples, default=500,
+                   help=f"NUTS draws kept per chain (≥ {MIN_NUTS_SAMPLES}; default 500)")
     p.add_argument("--num-chains", type=_positive_int, default=4,
                    help="NUTS chains, run one after the other (default 4)")
     p.add_argument("--seed", type=int, default=0)
@@ -130,6 +130,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
     add_compare(subparsers)  # ``pfhdp compare FIT_DIR...`` (PSIS-LOO over traces)
     return p
+
+
+def _nuts_samples(text: str) -> int:
+    from .fit import MIN_NUTS_SAMPLES
+
+    v = _positive_int(text)
+    if v < MIN_NUTS_SAMPLES:
+        raise argparse.ArgumentTypeError(
+            f"NUTS needs at least {MIN_NUTS_SAMPLES} draws per chain for R̂ and the ESS, "
+            f"got {text!r}")
+    return v
 
 
 def _nonneg_int(text: str) -> int:

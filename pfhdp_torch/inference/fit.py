@@ -46,6 +46,8 @@ __all__ = ["METHODS", "FitResult", "build_beta_model", "fit_beta"]
 
 #: the fitting methods
 METHODS = ("map", "svi", "grid", "nuts")
+#: fewest NUTS draws per chain: ArviZ's R̂ and ESS need at least 4
+MIN_NUTS_SAMPLES = 4
 _Z90 = 1.6448536269514722  # Φ⁻¹(0.95)
 
 
@@ -626,6 +628,9 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
     if method == "grid" and per_person:
         raise FitError("the grid method is one-dimensional: it cannot fit a per-person β "
                        "(use --method map or svi)")
+    if method == "nuts" and num_samples < MIN_NUTS_SAMPLES:
+        raise FitError(f"NUTS needs at least {MIN_NUTS_SAMPLES} draws per chain for R̂ and "
+                       f"the ESS (--num-samples), got {num_samples}")
     t0 = time.perf_counter()
     with flush_denormal():
         if model is None:
@@ -1082,7 +1087,9 @@ def _fit_nuts(model: BetaModel, g: torch.Generator, *, seed: int, progress,
             "step_size": [s["step_size"] for s in stats]}
     diag.update(_chain_diagnostics(torch.stack(chains)[..., 0]))
     notes = []
-    if diag["r_hat"] > 1.01:
+    if diag["r_hat"] is None:
+        notes.append("R̂ needs at least 2 chains (--num-chains); none is reported")
+    elif diag["r_hat"] > 1.01:
         notes.append(f"R̂ = {diag['r_hat']:.3f} > 1.01: the NUTS chains disagree; run longer")
     if diag["divergences"]:
         notes.append(f"{diag['divergences']} divergent NUTS transitions")
@@ -1096,12 +1103,14 @@ def _fit_nuts(model: BetaModel, g: torch.Generator, *, seed: int, progress,
 
 
 def _chain_diagnostics(x: torch.Tensor) -> dict:
-    """Rank-normalised split R̂ and bulk/tail ESS (ArviZ) of draws ``[chain, draw]``."""
+    """Rank-normalised split R̂ and bulk/tail ESS (ArviZ) of draws ``[chain, draw]``; R̂ is
+    ``None`` with one chain (ArviZ would give NaN: it compares chains)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         import arviz as az
     arr = x.detach().cpu().numpy()
-    return {"r_hat": float(az.rhat(arr)), "ess_bulk": float(az.ess(arr, method="bulk")),
+    r_hat = float(az.rhat(arr)) if arr.shape[0] > 1 else None
+    return {"r_hat": r_hat, "ess_bulk": float(az.ess(arr, method="bulk")),
             "ess_tail": float(az.ess(arr, method="tail"))}
 
 
