@@ -141,7 +141,8 @@ def _simulate(args) -> int:
     if last > SEED_MAX:
         raise ValueError(f"--seed-start {args.seed_start} with --seeds {args.seeds} gives "
                          f"seeds up to {last}, above the largest seed 2**63 - 1")
-    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    # a range until the guard has passed (a list of 10¹¹ seeds is itself out of memory)
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
     game = cfg.build_game(device=args.device)
     tracked = args.algo in ("pfhdp", "pfhdp-d0")
     depth_h = 0 if args.algo == "pfhdp-d0" else cfg.human.depth
@@ -156,6 +157,7 @@ def _simulate(args) -> int:
                "num_particles": "num_particles ([tracker])", "seeds": "--seeds",
                "steps": "--steps"})
     check_limits(est, force=args.force, where=f"pfhdp simulate {cfg.name}")
+    seeds = list(seeds)
     configure_threads(args.threads, numbers_per_step=est.numbers_per_step)
     agents = build_agents(cfg, algo=args.algo, beta=args.beta, game=game)
     with tqdm(total=steps, desc=f"{cfg.name} {args.algo}", unit="step",

@@ -48,8 +48,8 @@ class TraceFileError(PFHDPError, ValueError):
 
 
 class RationalityUnidentifiedWarning(UserWarning):
-    """Every recorded human action is optimal, so the likelihood keeps growing with β and
-    the estimate of β is set by its prior (the maximum-likelihood β is infinite)."""
+    """Every recorded human action is optimal, so the likelihood never decreases in β and
+    the estimate of β is set by its prior (no finite β maximises the likelihood)."""
 
 
 class FitError(PFHDPError, ValueError):

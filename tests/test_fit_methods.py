@@ -254,7 +254,7 @@ def rational_chef():
 def test_all_optimal_beta_1e6_depth_1_is_flagged(rational_chef, tmp_path):
     cfg, ts = rational_chef
     assert cfg.human.depth == 1
-    with pytest.warns(RationalityUnidentifiedWarning, match="maximum-likelihood β is infinite"):
+    with pytest.warns(RationalityUnidentifiedWarning, match="no finite β maximises it"):
         fit = fit_beta(ts, cfg, method="grid", grid_size=41)
     assert fit.all_optimal and fit.diagnostics["optimal_fraction"] == 1.0
     # the CLI: the warning on stderr, and all_optimal / the note in fit.json

@@ -466,3 +466,91 @@ def test_the_sweep_manifest_records_the_model_the_units_ran_with(tmp_path):
     run = sweep(spec, out=tmp_path / "out", progress=False, on_unit_done=edit)
     manifest = _strict_json(run.files["manifest.json"])
     assert manifest["model_files"]["mine.toml"] == ran_with
+
+
+# ------------------------------------------------- 6: mazes keep every row
+def test_a_row_of_spaces_in_a_maze_layout_is_a_row_of_free_cells():
+    from pfhdp_torch.envs.maze import make_maze, parse_layout
+
+    layout = "\nS...G\n     \n.....\n"  # a 3 × 5 maze; its middle row is spaces (free)
+    wall, goals, starts = parse_layout(layout)
+    assert wall.shape == (3, 5) and not bool(wall.any())
+    assert goals == [(0, 4)] and starts == [(0, 0)]
+    assert make_maze(layout).num_states == 15
+    with pytest.raises(ValueError, match="layout row 1 has 0 characters"):
+        parse_layout("S...G\n\n.....")
+
+
+# ------------------------------------------------- 7, 10: inputs and messages
+def _trace_lines(mazes) -> list[str]:
+    return mazes["one"].read_text().splitlines()
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda ls: [ls[0], ls[1].replace('"state": ', '"state": ' + "1" * 5000, 1), *ls[2:]],
+     ":2: -: not valid here: an integer of more digits than Python converts"),
+    (lambda ls: [ls[0], '{"record": "step", "a": ' + "[" * 100000 + "]" * 100000 + "}",
+                 *ls[1:]], ":2: -: not valid here: JSON nested too deeply"),
+    (lambda ls: [ls[0].replace('"model": "m0"', '"model": "m0", "robot": {"beta_r": 5e-324}'),
+                 *ls[1:]], ":1: robot.beta_r: must be ≥ 1e-06"),
+])
+def test_trace_lines_that_break_the_parser_name_file_and_line(mazes, tmp_path, capsys, edit,
+                                                              match):
+    p = tmp_path / "bad.jsonl"
+    p.write_text("\n".join(edit(_trace_lines(mazes))) + "\n")
+    assert main(["fit-beta", str(p), "--models", str(mazes["models"]), "--no-progress",
+                 "--out", str(tmp_path / "f")]) == 2
+    msg = _err(capsys)
+    assert f"{p}{match}" in msg, msg
+    assert not (tmp_path / "f").exists()
+
+
+def test_a_csv_field_beyond_the_limit_names_file_and_line(mazes, tmp_path, capsys):
+    p = tmp_path / "long.csv"
+    p.write_text("step,trace,state,action_r,action_h\n0,\"" + "a" * 200_000 + "\",0,0,0\n")
+    assert main(["fit-beta", str(p), "--models", str(mazes["models"]), "--no-progress",
+                 "--out", str(tmp_path / "f")]) == 2
+    assert f"{p}:2: -: not valid CSV: field larger than field limit" in _err(capsys)
+
+
+def test_only_regular_trace_files_within_the_memory_limit(mazes, tmp_path, capsys,
+                                                         monkeypatch):
+    args = ["--models", str(mazes["models"]), "--no-progress", "--out", str(tmp_path / "f")]
+    assert main(["fit-beta", "/dev/zero", *args]) == 2  # grew to 21 GB
+    assert "trace file '/dev/zero' is not a regular file" in _err(capsys)
+    fifo = tmp_path / "pipe.jsonl"
+    os.mkfifo(fifo)
+    assert main(["fit-beta", str(fifo), *args]) == 2  # blocked for ever
+    assert f"trace file '{fifo}' is not a regular file" in _err(capsys)
+    size = mazes["one"].stat().st_size
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", str(size * 5 / 1e9))
+    assert main(["fit-beta", str(mazes["one"]), *args]) == 2
+    assert f"has {size:,} bytes, more than the" in _err(capsys)
+    assert not (tmp_path / "f").exists()
+
+
+def test_any_64_bit_fit_seed(mazes, tmp_path):
+    assert main(["fit-beta", str(mazes["one"]), "--models", str(mazes["models"]), "--method",
+                 "nuts", "--num-chains", "1", "--num-warmup", "5", "--num-samples", "4",
+                 "--seed", "-5", "--no-progress", "--out", str(tmp_path / "f")]) == 0
+
+
+def test_many_seeds_are_refused_before_they_are_listed(tmp_path, capsys):
+    assert main(["simulate", "chefworld-4x3", "--seeds", "100000000000", "--no-progress",
+                 "--out", str(tmp_path / "o")]) == 2  # a MemoryError before the guard
+    assert "--seeds = 100000000000" in _err(capsys)
+
+
+@pytest.mark.parametrize("cmd", [
+    ["simulate", "chefworld-4x3", "--steps", "2", "--seeds", "1", "--threads", "100000"],
+    ["reproduce", "--figure", "4b", "--smoke", "--workers", "100000"]])
+def test_threads_and_workers_are_capped_at_the_machine(tmp_path, capsys, cmd, monkeypatch):
+    from pfhdp_torch._argtypes import cpu_count
+    from pfhdp_torch.cli import build_parser
+
+    args = build_parser(cmd[0]).parse_args([*cmd, "--out", str(tmp_path / "o")])
+    flag = "--threads" if "--threads" in cmd else "--workers"
+    assert getattr(args, flag[2:]) == cpu_count()
+    assert capsys.readouterr().err == (f"pfhdp: warning: {flag} 100000 is more than the "
+                                       f"{cpu_count()} CPUs of this machine; using "
+                                       f"{cpu_count()}\n")

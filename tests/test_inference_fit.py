@@ -163,7 +163,7 @@ def test_all_optimal_actions_warn_instead_of_a_silent_huge_beta():
     game = cfg.build_game()
     trs, _ = _traces(cfg, 200.0, list(range(6)), 30, game=game)
     ts = TraceSet(trs, game)
-    with pytest.warns(RationalityUnidentifiedWarning, match="maximum-likelihood β is infinite"):
+    with pytest.warns(RationalityUnidentifiedWarning, match="no finite β maximises it"):
         fit = fit_beta(ts, cfg, method="grid", theta_known=True)
     assert fit.all_optimal and any("set by the prior" in n for n in fit.notes)
     assert fit.summary()["all_optimal"] is True

@@ -63,14 +63,21 @@ def parse_layout(layout) -> tuple[torch.Tensor, list[tuple[int, int]], list[tupl
     """Read a layout into ``(wall [row, col] bool, goals, starts)``.
 
     Args:
-        layout: a multi-line string, a sequence of row strings, or a 2-D array / nested
-            list (nonzero = wall; goals and starts then come from :func:`make_maze`'s
-            arguments and are returned empty here).
+        layout: a multi-line string (blank lines before the first row and after the last
+            are ignored; a row of spaces inside is a row of free cells), a sequence of row
+            strings, or a 2-D array / nested list (nonzero = wall; goals and starts then
+            come from :func:`make_maze`'s arguments and are returned empty here).
     Raises:
         ValueError: ragged rows or unknown characters (naming row and column).
     """
     if isinstance(layout, str):
-        layout = [ln for ln in layout.splitlines() if ln.strip()]
+        # blank lines before the first row and after the last are the string's framing;
+        # a line of spaces between rows is a row of free cells
+        layout = layout.splitlines()
+        while layout and not layout[0].strip():
+            layout.pop(0)
+        while layout and not layout[-1].strip():
+            layout.pop()
     if isinstance(layout, torch.Tensor) or (
             isinstance(layout, Sequence) and layout and not isinstance(layout[0], str)):
         wall = torch.as_tensor(layout)

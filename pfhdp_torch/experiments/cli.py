@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .._argtypes import add_device_option
+from .._argtypes import add_device_option, cpus_arg
 from .._argtypes import positive_float as _positive_float
 from .._argtypes import positive_int as _positive_int
 
@@ -38,7 +38,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None,
                    help="with --executor ray: a Ray cluster's address (HOST:PORT, "
                         "ray://HOST:PORT or auto); default: start a local Ray runtime")
-    p.add_argument("--workers", type=_positive_int, default=None,
+    p.add_argument("--workers", type=cpus_arg("--workers"), default=None,
                    help="with --executor ray and no --address: CPUs of the local Ray "
                         "runtime (default: this machine's cores)")
     p.add_argument("--task-cpus", type=_positive_float, default=None,

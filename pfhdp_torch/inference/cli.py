@@ -34,7 +34,7 @@ import warnings
 from functools import partial
 from pathlib import Path
 
-from .._argtypes import add_device_option, add_run_options, bounded_float
+from .._argtypes import add_device_option, add_run_options, bounded_float, seed_int
 from .._argtypes import positive_int as _positive_int
 from .._numerics import MAX_RATIONALITY
 
@@ -113,7 +113,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"NUTS draws kept per chain (≥ {MIN_NUTS_SAMPLES}; default 500)")
     p.add_argument("--num-chains", type=_positive_int, default=4,
                    help="NUTS chains, run one after the other (default 4)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0,
+                   help="seeds the fit's tracker, draws and chains (a 64-bit integer)")
     p.add_argument("--save-model", metavar="NAME", default=None,
                    help="also write the fitted model to models/NAME.toml (not the name of a "
                         "shipped model, not over an existing file)")

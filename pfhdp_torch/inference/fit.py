@@ -16,7 +16,7 @@ Four methods on the Pyro model of :mod:`.model` and the likelihood of :mod:`.lik
 per trace, diagnostics (ELBO trace, the tracker's ESS, the importance-sampling ESS of the
 approximate posterior), export to ArviZ ``InferenceData``, a plot, and a model file with
 the fitted β that ``pfhdp simulate`` runs. When every recorded action is optimal the
-likelihood keeps growing with β (the maximum-likelihood β is infinite): the fit then
+likelihood never decreases as β grows (no finite β maximises it): the fit then
 issues :class:`~pfhdp_torch.errors.RationalityUnidentifiedWarning` and says so in the
 result instead of returning a large β silently.
 """
@@ -539,8 +539,9 @@ def _grid_quantile(u: torch.Tensor, dens: torch.Tensor, q: float) -> float:
 
 
 def _all_optimal(model: BetaModel, beta_trace) -> tuple[bool, float]:
-    """Is every recorded action optimal under the fitted model? Then the likelihood
-    increases without bound in β (the maximum-likelihood β is infinite).
+    """Is every recorded action optimal under the fitted model? Then the likelihood never
+    decreases in β (it rises towards its limit, or is flat where the actions tie), and no
+    finite β maximises it.
 
     Optimal means Qᵈ(s, b_H, a_H, a_R, θ) within round-off (10³ ulps of max_a Qᵈ) of the
     best action's, in Q rather than in log π_H (a gap in log π_H scales with the fitted
@@ -978,7 +979,7 @@ def _run_autoguide(model: BetaModel, method: str, *, steps: int, lr: float, seed
     from pyro.infer.autoguide import AutoDelta, AutoNormal, init_to_median
 
     dtype = model.game.dtype
-    pyro.set_rng_seed(seed)
+    pyro.set_rng_seed(seed % 2**32)  # NumPy takes seeds in [0, 2**32)
     with pyro.get_param_store().scope():
         blocked = pyro.poutine.block(model, hide=["theta"])
         if method == "map":
@@ -1059,7 +1060,7 @@ def _fit_nuts(model: BetaModel, g: torch.Generator, *, seed: int, progress,
     chains, stats = [], []
     total = num_chains * (num_warmup + num_samples)
     for c in range(num_chains):
-        pyro.set_rng_seed(seed * 1000 + c)
+        pyro.set_rng_seed((seed * 1000 + c) % 2**32)  # NumPy takes seeds in [0, 2**32)
         start = torch.zeros(dim, dtype=dtype)
         start[0] = model.prior_loc + 0.5 * model.prior_scale * float(
             torch.randn((), generator=g, dtype=torch.float64))
@@ -1136,7 +1137,8 @@ def _result(model: BetaModel, method: str, post: _Posterior) -> FitResult:
     post.diag["optimal_fraction"] = frac
     if all_opt:
         msg = ("every human action in the traces is optimal under the fitted model, so the "
-               "likelihood keeps increasing with β: the maximum-likelihood β is infinite and "
+               "likelihood never decreases as β grows (it rises towards its limit, or stays "
+               "flat where the actions tie): no finite β maximises it, and "
                f"the estimate (β = {point:.3g}) is set by the prior "
                f"(LogNormal({model.prior_loc:g}, {model.prior_scale:g})), not by the data")
         notes.append(msg)

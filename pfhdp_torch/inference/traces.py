@@ -21,6 +21,7 @@ import json
 import math
 import os
 import re
+import stat
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -500,7 +501,9 @@ def _set_meta(metas: dict, trace: str, key: str, value, line: int, problems: _Pr
     m.lines.setdefault(key, line)
 
 
-_JSON_INT = r"-?(?:0|[1-9][0-9]*)"
+#: (at most 18 digits: any longer integer goes through the checking parser, which names
+#: the line, instead of overflowing a tensor or Python's digit limit later)
+_JSON_INT = r"-?(?:0|[1-9][0-9]{0,17})"
 #: a step record exactly as :func:`write_traces` (``json.dumps``) writes it, without a
 #: belief: a line that matches is valid JSON with these values (the trace name has no
 #: escapes, the integers no leading zeros), so it needs no JSON parser; any other line
@@ -537,6 +540,14 @@ def _read_jsonl(text: str, problems: _Problems):
             rec = json.loads(raw)
         except json.JSONDecodeError as exc:
             problems.add(line_no, "-", f"not valid JSON: {exc.msg} (column {exc.colno})")
+            continue
+        except RecursionError:
+            problems.add(line_no, "-", "not valid here: JSON nested too deeply")
+            continue
+        except ValueError as exc:  # an integer beyond Python's digit limit
+            why = ("an integer of more digits than Python converts"
+                   if "integer string conversion" in str(exc) else str(exc))
+            problems.add(line_no, "-", f"not valid here: {why}")
             continue
         if not isinstance(rec, dict):
             problems.add(line_no, "-", "each line must be a JSON object")
@@ -626,7 +637,14 @@ def _read_csv(text: str, problems: _Problems):
         problems.add(1, missing[0], "required column missing")
     if problems:
         return rows, metas
-    for rec_list in reader:
+    while True:
+        try:
+            rec_list = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:  # e.g. a field beyond the csv module's size limit
+            problems.add(reader.line_num, "-", f"not valid CSV: {exc}")
+            break
         line_no = reader.line_num
         if not any(c.strip() for c in rec_list):
             continue
@@ -671,6 +689,11 @@ def _check_meta(tid: str, meta: _Meta, TH: int | None, problems: _Problems,
         v = vals.get(key)
         if v is not None and not v > 0:
             problems.add(meta.lines[key], key, f"must be > 0, got {v}")
+    for key in ("robot.beta_r", "robot.soft_rationality"):
+        v = vals.get(key)  # above 0, but 0 once stored as a float32 log and exp'd back
+        if v is not None and 0 < v < 1 / MAX_RATIONALITY:
+            problems.add(meta.lines[key], key, f"must be ≥ {1 / MAX_RATIONALITY:g} (a "
+                         f"uniformly random agent; smaller values underflow), got {v:g}")
     for key in ("robot.beta_r", "robot.soft_rationality"):
         v = vals.get(key)
         if v is not None and v > MAX_RATIONALITY:
@@ -873,12 +896,46 @@ def _validate(rows: _Rows, metas: dict, resolve, problems: _Problems,
     return out
 
 
+#: parsed traces take about this many times the bytes of their text (rows of Python
+#: objects before they become tensors)
+_PARSE_FACTOR = 10
+
+
+def max_trace_bytes() -> int:
+    """The largest trace file read: the memory limit (``PFHDP_MEMORY_LIMIT_GB``, else half
+    of the machine's memory) over :data:`_PARSE_FACTOR`."""
+    from ..resources import memory_limit
+
+    return int(memory_limit() / _PARSE_FACTOR)
+
+
+def _too_large(path: Path, size: int, limit: int) -> str:
+    return (f"trace file {str(path)!r} has {size:,} bytes, more than the {limit:,} that "
+            "fit in the memory limit (PFHDP_MEMORY_LIMIT_GB, "
+            f"parsing takes about {_PARSE_FACTOR} × the file's size); split the file or "
+            "raise the limit")
+
+
 def _read_file(path: Path, fmt: str | None, problems: _Problems):
     fmt = fmt or ("csv" if path.suffix.lower() == ".csv" else "jsonl")
     if fmt not in ("jsonl", "csv"):
         raise TraceFileError(f"{path}: format must be 'jsonl' or 'csv', got {fmt!r}")
+    limit = max_trace_bytes()
     try:
-        text = path.read_text(encoding="utf-8-sig")  # a BOM (Excel's "CSV UTF-8") is fine
+        info = path.stat()
+        if stat.S_ISDIR(info.st_mode):
+            raise TraceFileError(f"trace file {str(path)!r} is a folder, not a file")
+        if not stat.S_ISREG(info.st_mode):  # a FIFO would block, a device never end
+            raise TraceFileError(f"trace file {str(path)!r} is not a regular file (a pipe, "
+                                 "device or socket); save the traces to a file first")
+        if info.st_size > limit:
+            raise TraceFileError(_too_large(path, info.st_size, limit))
+        with open(path, "rb") as fh:
+            data = fh.read(limit + 1)  # bounded, whatever the file became since stat
+        if len(data) > limit:
+            raise TraceFileError(_too_large(path, len(data), limit))
+        text = data.decode("utf-8-sig")  # a BOM (Excel's "CSV UTF-8") is fine
+        del data
     except FileNotFoundError:
         raise TraceFileError(f"trace file {str(path)!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
