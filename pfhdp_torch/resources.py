@@ -31,6 +31,7 @@ __all__ = [
     "check_limits",
     "estimate_fit",
     "estimate_interaction",
+    "estimate_steps",
     "memory_limit",
     "tracker_factor",
     "time_limit",
@@ -139,6 +140,15 @@ def estimate_interaction(game, *, depth_h: int, depth_r: int, num_particles: int
                  steps * ((tracker_factor * robot + human) / _RATE + _STEP_OVERHEAD_S)
                  + policy / _RATE)
     est.numbers_per_step = robot + human
+    return est
+
+
+def estimate_steps(runs: int, steps: int, what: str) -> Estimate:
+    """A lower bound on the time of ``runs`` runs of ``steps`` interaction steps each: the
+    per-step overhead alone (no planning), known before a single game is built — e.g. of a
+    sweep grid before it is expanded."""
+    est = Estimate()
+    est.add_time(what, runs * steps * _STEP_OVERHEAD_S)
     return est
 
 

@@ -554,3 +554,18 @@ def test_threads_and_workers_are_capped_at_the_machine(tmp_path, capsys, cmd, mo
     assert capsys.readouterr().err == (f"pfhdp: warning: {flag} 100000 is more than the "
                                        f"{cpu_count()} CPUs of this machine; using "
                                        f"{cpu_count()}\n")
+
+
+def test_a_huge_sweep_grid_is_refused_before_it_is_expanded(tmp_path, capsys, monkeypatch):
+    import pfhdp_torch.experiments.sweep as sweep_mod
+
+    monkeypatch.setattr(sweep_mod, "_expand", lambda *a, **k: pytest.fail("expanded"))
+    betas = ", ".join(f"{0.5 + i / 100:g}" for i in range(400))
+    spec = tmp_path / "huge.toml"
+    spec.write_text(f'[grid]\nmodel = ["chefworld-4x3"]\n"human.beta" = [{betas}]\n'
+                    f'tracker.num_particles = [{", ".join(str(n) for n in range(1, 401))}]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
+    msg = _err(capsys)
+    assert "pfhdp sweep would take about" in msg
+    assert f"160000 units of model 'chefworld-4x3' × 200 steps in the grid of {spec}" in msg
+    assert not (tmp_path / "o").exists()

@@ -121,7 +121,7 @@ def run_sweep(args) -> int:
     from ..resources import check_limits
     from .sweep import estimate_sweep, load_sweep, print_summary, sweep
 
-    spec = load_sweep(args.spec)
+    spec = load_sweep(args.spec, force=args.force)
     check_output_dir(args.out, "--out")
     executor = _executor(args, spec.resources if args.executor == "ray" else None)
     check_limits(estimate_sweep(spec), force=args.force, where="pfhdp sweep")

@@ -63,6 +63,7 @@ from ..config import (
 from ..errors import ModelFileError, PFHDPError
 from ..metrics import mean_se
 from ..outputs import atomic_write, json_bytes, write_outputs
+from ..resources import Estimate, check_limits, estimate_steps
 from .figures import Unit
 from .runner import (
     CSV_COLUMNS,
@@ -154,11 +155,12 @@ class SweepSpec:
 
 
 # ------------------------------------------------------------------ parsing
-def load_sweep(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep spec file.
+def load_sweep(path: str | Path, *, force: bool = False) -> SweepSpec:
+    """Read and validate a sweep spec file (``force``: as :func:`parse_sweep`).
 
     Raises:
         SweepSpecError: naming the file and the key that is wrong.
+        ResourceLimitError: the grid is too large to run (:func:`parse_sweep`).
     """
     path = Path(path)
     try:
@@ -170,11 +172,16 @@ def load_sweep(path: str | Path) -> SweepSpec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SweepSpecError(f"{path}: not valid TOML: {exc}") from None
-    return parse_sweep(data, path=path, text=text)
+    return parse_sweep(data, path=path, text=text, force=force)
 
 
-def parse_sweep(data: dict, *, path: Path | None = None, text: str = "") -> SweepSpec:
-    """Validate a sweep spec dictionary (as parsed from TOML) and expand its grid."""
+def parse_sweep(data: dict, *, path: Path | None = None, text: str = "",
+                force: bool = False) -> SweepSpec:
+    """Validate a sweep spec dictionary (as parsed from TOML) and expand its grid.
+
+    Before the grid is expanded its units are counted: a grid whose per-step overhead
+    alone (:func:`~pfhdp_torch.resources.estimate_steps`) is above the time limit is
+    refused (``ResourceLimitError``) unless ``force``."""
     where = str(path) if path else "<sweep>"
 
     def fail(msg: str):
@@ -196,10 +203,26 @@ def parse_sweep(data: dict, *, path: Path | None = None, text: str = "") -> Swee
         fail("give the number of steps once: top-level steps or [grid] run.steps, not both")
     resources = _resources(data.get("resources", {}), fail)
     base = {m: _base_model(m, path, fail) for m in axes["model"]}
+    _check_grid_size(axes, base, steps, where, force)
     cells = _expand(axes, base, steps, fail)
     return SweepSpec(name=name, path=path, text=text, seeds=seeds, steps=steps, axes=axes,
                      resources=resources, cells=cells,
                      model_files={m: c.to_toml() for m, c in base.items()})
+
+
+def _check_grid_size(axes: dict, base: dict, steps: int | None, where: str,
+                     force: bool) -> None:
+    """Refuse a grid too large to run, from its size alone (before it is expanded)."""
+    per_model = math.prod(len(v) for k, v in axes.items() if k != "model")
+    listed = [v for v in axes.get("run.steps", ())  # (the values are checked later)
+              if isinstance(v, int) and not isinstance(v, bool) and v >= 1]
+    shortest = min(listed) if listed else None
+    est = Estimate()
+    for m, cfg in base.items():
+        T = steps or shortest or cfg.run.steps
+        est.merge(estimate_steps(per_model, int(T), f"{per_model} units of model {m!r} × "
+                                 f"{T} steps in the grid of {where}"))
+    check_limits(est, force=force, where="pfhdp sweep")
 
 
 def _seeds(v, fail) -> tuple[int, ...]:
