@@ -261,12 +261,13 @@ def test_all_optimal_beta_1e6_depth_1_is_flagged(rational_chef, tmp_path):
     path = write_traces(tmp_path / "t.jsonl", ts)
     # (the CLI re-emits the warning after its progress bar: Python prints it on stderr;
     # under pytest the warnings plugin records it instead)
-    with pytest.warns(RationalityUnidentifiedWarning, match="infinite"):
+    with pytest.warns(RationalityUnidentifiedWarning, match="no finite β maximises it"):
         rc = main(["fit-beta", str(path), "--model", "chefworld-4x3", "--method", "grid",
                    "--grid-size", "41", "--out", str(tmp_path / "fit"), "--no-progress"])
     assert rc == 0
     out = json.loads((tmp_path / "fit" / "fit.json").read_text())
-    assert out["all_optimal"] is True and any("infinite" in n for n in out["notes"])
+    assert out["all_optimal"] is True
+    assert any("no finite β maximises it" in n for n in out["notes"])
 
 
 def test_a_beta_2_human_is_not_flagged(rational_chef):
