@@ -491,7 +491,7 @@ def _trace_lines(mazes) -> list[str]:
      ":2: -: not valid here: an integer of more digits than Python converts"),
     (lambda ls: [ls[0], '{"record": "step", "a": ' + "[" * 100000 + "]" * 100000 + "}",
                  *ls[1:]], ":2: -: not valid here: JSON nested too deeply"),
-    (lambda ls: [ls[0].replace('"model": "m0"', '"model": "m0", "robot": {"beta_r": 5e-324}'),
+    (lambda ls: [ls[0].replace('"model": "m0"', '"model": "m0", "robot": {"beta_r": 1e-300}'),
                  *ls[1:]], ":1: robot.beta_r: must be ≥ 1e-06"),
 ])
 def test_trace_lines_that_break_the_parser_name_file_and_line(mazes, tmp_path, capsys, edit,

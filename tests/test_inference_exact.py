@@ -181,7 +181,8 @@ def test_trace_log_likelihood_over_many_games_is_the_sum_over_games():
 
 def test_map_on_the_exact_path_is_the_posterior_mode_without_adam():
     """One β, exact likelihood: fit_beta's MAP (Newton from the prior median, no Adam
-    steps) is the mode of the LogNormal(0, 1) prior × the brute-force likelihood in β."""
+    steps) is the mode of the posterior density of log β, N(0, 1) prior × the brute-force
+    likelihood, and the centre of its Laplace interval."""
     from pfhdp_torch.config import parse_model
     from pfhdp_torch.inference import fit_beta
 
@@ -196,9 +197,8 @@ def test_map_on_the_exact_path_is_the_posterior_mode_without_adam():
     res = fit_beta(ts, cfg, method="map")
     assert res.elbo == [] and res.diagnostics["likelihood"] == "exact"
 
-    def log_post(b):  # density of β: LogNormal(0, 1) prior × likelihood
-        return (-math.log(b) - math.log(b) ** 2 / 2
-                + float(_brute_table(g, 0, trs, b).sum()))
+    def log_post(b):  # density of log β: N(0, 1) prior × likelihood
+        return -math.log(b) ** 2 / 2 + float(_brute_table(g, 0, trs, b).sum())
 
     lo, hi = 0.2, 10.0
     for _ in range(80):  # golden-section search for the mode
@@ -206,3 +206,4 @@ def test_map_on_the_exact_path_is_the_posterior_mode_without_adam():
         lo, hi = (lo, c) if log_post(a) > log_post(c) else (a, hi)
     assert res.beta == pytest.approx((lo + hi) / 2, rel=1e-4)
     assert res.beta_lo < res.beta < res.beta_hi
+    assert res.beta == pytest.approx(math.sqrt(res.beta_lo * res.beta_hi), rel=1e-9)
