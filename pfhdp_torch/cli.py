@@ -6,13 +6,16 @@ Bad arguments or a malformed model file print one line ``pfhdp: error: …`` and
 with code 2; nothing is written then. Output paths are checked before the computation;
 every output (including ``--traces``) is staged and renamed into place only at the end.
 Ctrl-C prints one line ``pfhdp: interrupted`` and exits with code 130, leaving no
-half-written file.
+half-written file; SIGTERM (what batch schedulers send) is handled the same way, with
+``pfhdp: terminated`` and exit code 143 (128 + 15).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from functools import partial
 
 from ._argtypes import add_device_option, add_run_options
@@ -138,7 +141,8 @@ def _simulate(args) -> int:
     if last > SEED_MAX:
         raise ValueError(f"--seed-start {args.seed_start} with --seeds {args.seeds} gives "
                          f"seeds up to {last}, above the largest seed 2**63 - 1")
-    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    # a range until the guard has passed (a list of 10¹¹ seeds is itself out of memory)
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
     game = cfg.build_game(device=args.device)
     tracked = args.algo in ("pfhdp", "pfhdp-d0")
     depth_h = 0 if args.algo == "pfhdp-d0" else cfg.human.depth
@@ -153,6 +157,7 @@ def _simulate(args) -> int:
                "num_particles": "num_particles ([tracker])", "seeds": "--seeds",
                "steps": "--steps"})
     check_limits(est, force=args.force, where=f"pfhdp simulate {cfg.name}")
+    seeds = list(seeds)
     configure_threads(args.threads, numbers_per_step=est.numbers_per_step)
     agents = build_agents(cfg, algo=args.algo, beta=args.beta, game=game)
     with tqdm(total=steps, desc=f"{cfg.name} {args.algo}", unit="step",
@@ -193,9 +198,21 @@ def _simulate(args) -> int:
     return 0
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread as Ctrl-C raises ``KeyboardInterrupt``: every
+    ``finally`` on the way out runs (staging folders are removed, Ray is shut down)."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     from .errors import PFHDPError
 
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         first = (sys.argv[1:] if argv is None else argv)[:1]
         parser = build_parser(first[0] if first else None)
@@ -203,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "simulate":
             return _simulate(args)
         return args.func(args)
+    except _Terminated:
+        print("pfhdp: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         # every output is staged and renamed only when complete: nothing half-written
         print("pfhdp: interrupted", file=sys.stderr)
@@ -211,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(str(exc).split())
         print(f"pfhdp: error: {msg}", file=sys.stderr)
         return 2
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":

@@ -128,8 +128,8 @@ def test_share_beta_map_is_the_mode_through_the_tracker(through_tracker):
     fit = fit_beta(ts, cfg, method="map", share_beta=True, tracker=st)
     u_hat = math.log(fit.beta)
 
-    def density(u):  # the shared-β density of β (AutoDelta's objective), values only
-        return _log_density(ts, cfg, st, u, share_beta=True, beta_density=True)
+    def density(u):  # the shared-β density of log β (the MAP's objective), values only
+        return _log_density(ts, cfg, st, u, share_beta=True, beta_density=False)
 
     d1, d2 = _derivatives(density, u_hat)
     assert d2 < 0
@@ -146,7 +146,7 @@ def test_share_beta_map_is_the_mode_through_the_tracker(through_tracker):
     frozen = TraceSet([dataclasses.replace(t, robot=dict(t.robot, beta_r=fit.beta))
                        for t in ts], ts.game)
     d1_frozen, _ = _derivatives(lambda u: _log_density(frozen, cfg, st, u, share_beta=False,
-                                                       beta_density=True), u_hat)
+                                                       beta_density=False), u_hat)
     assert abs(d1 - d1_frozen) * sd_ref > 0.15, (d1, d1_frozen, sd_ref)
 
 
@@ -254,19 +254,20 @@ def rational_chef():
 def test_all_optimal_beta_1e6_depth_1_is_flagged(rational_chef, tmp_path):
     cfg, ts = rational_chef
     assert cfg.human.depth == 1
-    with pytest.warns(RationalityUnidentifiedWarning, match="maximum-likelihood β is infinite"):
+    with pytest.warns(RationalityUnidentifiedWarning, match="no finite β maximises it"):
         fit = fit_beta(ts, cfg, method="grid", grid_size=41)
     assert fit.all_optimal and fit.diagnostics["optimal_fraction"] == 1.0
     # the CLI: the warning on stderr, and all_optimal / the note in fit.json
     path = write_traces(tmp_path / "t.jsonl", ts)
     # (the CLI re-emits the warning after its progress bar: Python prints it on stderr;
     # under pytest the warnings plugin records it instead)
-    with pytest.warns(RationalityUnidentifiedWarning, match="infinite"):
+    with pytest.warns(RationalityUnidentifiedWarning, match="no finite β maximises it"):
         rc = main(["fit-beta", str(path), "--model", "chefworld-4x3", "--method", "grid",
                    "--grid-size", "41", "--out", str(tmp_path / "fit"), "--no-progress"])
     assert rc == 0
     out = json.loads((tmp_path / "fit" / "fit.json").read_text())
-    assert out["all_optimal"] is True and any("infinite" in n for n in out["notes"])
+    assert out["all_optimal"] is True
+    assert any("no finite β maximises it" in n for n in out["notes"])
 
 
 def test_a_beta_2_human_is_not_flagged(rational_chef):

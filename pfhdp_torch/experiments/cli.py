@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .._argtypes import add_device_option
+from .._argtypes import add_device_option, cpus_arg
 from .._argtypes import positive_float as _positive_float
 from .._argtypes import positive_int as _positive_int
 
@@ -38,7 +38,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None,
                    help="with --executor ray: a Ray cluster's address (HOST:PORT, "
                         "ray://HOST:PORT or auto); default: start a local Ray runtime")
-    p.add_argument("--workers", type=_positive_int, default=None,
+    p.add_argument("--workers", type=cpus_arg("--workers"), default=None,
                    help="with --executor ray and no --address: CPUs of the local Ray "
                         "runtime (default: this machine's cores)")
     p.add_argument("--task-cpus", type=_positive_float, default=None,
@@ -96,11 +96,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from ..outputs import check_output_dir
     from ..resources import check_limits
-    from .runner import estimate_reproduce, reproduce
+    from .runner import estimate_reproduce, refuse_smoke_over_full_run, reproduce
 
     seeds = args.seeds if args.seeds is not None else (2 if args.smoke else 10)
-    check_output_dir(args.out, "--out")
+    out = check_output_dir(args.out, "--out")
     figs = args.figure or ["all"]
+    if args.smoke:  # a smoke run never replaces a full run's figures
+        refuse_smoke_over_full_run(out)
     executor = _executor(args)
     check_limits(estimate_reproduce(figs, seeds=seeds, smoke=args.smoke), force=args.force,
                  where="pfhdp reproduce")
@@ -119,7 +121,7 @@ def run_sweep(args) -> int:
     from ..resources import check_limits
     from .sweep import estimate_sweep, load_sweep, print_summary, sweep
 
-    spec = load_sweep(args.spec)
+    spec = load_sweep(args.spec, force=args.force)
     check_output_dir(args.out, "--out")
     executor = _executor(args, spec.resources if args.executor == "ray" else None)
     check_limits(estimate_sweep(spec), force=args.force, where="pfhdp sweep")

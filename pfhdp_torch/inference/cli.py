@@ -15,7 +15,10 @@ interval —, ``theta_posterior`` per trace, diagnostics) and ``DIR/fitted-model
 ``--plot`` also ``DIR/posterior.png`` (the figure is opt-in: every number in it is in
 ``fit.json``, and drawing it costs more than the fit on the exact path);
 ``--save-model NAME`` also writes ``models/NAME.toml`` (never over a shipped model or an
-existing file), staged with the other outputs.
+existing file), staged with the other outputs. A fit replaces the files of an earlier
+fit in ``DIR`` as a set (:data:`FIT_FILES`): its ``loo.nc``, ``posterior.png`` or
+``fitted-model-*.toml`` are removed when this fit does not write them, so ``pfhdp compare``
+never ranks a folder by an older fit.
 ``--method nuts`` runs Pyro's NUTS (``--num-chains`` chains of ``--num-warmup`` +
 ``--num-samples`` steps); ``fit.json`` then has R̂ and the bulk/tail ESS in its
 diagnostics. When every recorded action is optimal the fit warns on stderr and says so
@@ -31,7 +34,7 @@ import warnings
 from functools import partial
 from pathlib import Path
 
-from .._argtypes import add_device_option, add_run_options, bounded_float
+from .._argtypes import add_device_option, add_run_options, bounded_float, seed_int
 from .._argtypes import positive_int as _positive_int
 from .._numerics import MAX_RATIONALITY
 
@@ -39,6 +42,10 @@ from .._numerics import MAX_RATIONALITY
 #: posterior sd: with 2 the "posterior" is two points and its mean is meaningless)
 MIN_GRID_SIZE = 21
 _LOG_MAX_BETA = math.log(MAX_RATIONALITY)
+#: the files of one fit in its --out folder: a new fit replaces them as a set (an earlier
+#: fit's loo.nc, posterior.png or fitted-model-*.toml that it does not write are removed)
+FIT_FILES = ("fit.json", "posterior.png", "fitted-model.toml", "fitted-model-*.toml",
+             "loo.nc")
 
 
 def _grid_size(text: str) -> int:
@@ -53,7 +60,7 @@ __all__ = ["add_parser", "run"]
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``fit-beta`` on the ``pfhdp`` subcommand parser."""
-    from .fit import METHODS
+    from .fit import METHODS, MIN_NUTS_SAMPLES
 
     p = subparsers.add_parser(
         "fit-beta", help="fit the human's rationality β (and θ̂) to recorded traces",
@@ -102,11 +109,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"grid points (≥ {MIN_GRID_SIZE}; default 201, 41 with --share-beta)")
     p.add_argument("--num-warmup", type=_positive_int, default=500,
                    help="NUTS warm-up steps per chain (default 500)")
-    p.add_argument("--num-samples", type=_positive_int, default=500,
-                   help="NUTS draws kept per chain (default 500)")
+    p.add_argument("--num-samples", type=_nuts_samples, default=500,
+                   help=f"NUTS draws kept per chain (≥ {MIN_NUTS_SAMPLES}; default 500)")
     p.add_argument("--num-chains", type=_positive_int, default=4,
                    help="NUTS chains, run one after the other (default 4)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0,
+                   help="seeds the fit's tracker, draws and chains (a 64-bit integer)")
     p.add_argument("--save-model", metavar="NAME", default=None,
                    help="also write the fitted model to models/NAME.toml (not the name of a "
                         "shipped model, not over an existing file)")
@@ -123,6 +131,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
     add_compare(subparsers)  # ``pfhdp compare FIT_DIR...`` (PSIS-LOO over traces)
     return p
+
+
+def _nuts_samples(text: str) -> int:
+    from .fit import MIN_NUTS_SAMPLES
+
+    v = _positive_int(text)
+    if v < MIN_NUTS_SAMPLES:
+        raise argparse.ArgumentTypeError(
+            f"NUTS needs at least {MIN_NUTS_SAMPLES} draws per chain for R̂ and the ESS, "
+            f"got {text!r}")
+    return v
 
 
 def _nonneg_int(text: str) -> int:
@@ -211,7 +230,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from ..errors import PlanningError, RationalityUnidentifiedWarning
-    from ..outputs import check_output_dir, refuse_clobber, write_outputs
+    from ..outputs import check_output_dir, refuse_clobber, stale_outputs, write_outputs
     from ..threads import configure_threads
     from .datasets import load_dataset
     from .exact import build_exact_model
@@ -242,8 +261,9 @@ def run(args) -> int:
     names = ["fit.json", *(["posterior.png"] if args.plot else []),
              *([f"fitted-model-{k}.toml" for k in configs] if many
                                 else ["fitted-model.toml"]), *(["loo.nc"] if args.loo else [])]
-    for name in names:
-        refuse_clobber(out / name, "--out", inputs)
+    # the files this run writes, and those of an earlier fit in --out that it removes
+    for path in [out / n for n in names] + stale_outputs(out, FIT_FILES):
+        refuse_clobber(path, "--out", inputs)
     if save_path is not None:
         refuse_clobber(save_path, "--save-model", inputs)
     exact = build_exact_model(traces, cfg, theta_known=args.theta_known,
@@ -312,7 +332,7 @@ def run(args) -> int:
     if save_path is not None:
         text = header + next(iter(fitted.values())).to_toml()
         extra[save_path] = lambda p: p.write_text(text)
-    paths = write_outputs(out, outputs, extra=extra)
+    paths = write_outputs(out, outputs, extra=extra, replaces=FIT_FILES)
     what = cfg.name if not many else f"{len(configs)} games"
     print(f"{what}: β = {result.beta:.4g} (90% interval {result.beta_lo:.4g} – "
           f"{result.beta_hi:.4g}, {args.method}) from {len(traces)} traces, "
