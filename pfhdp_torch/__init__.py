@@ -8,6 +8,10 @@ The pieces compose as torch/Pyro modules:
 - :class:`BoltzmannHuman` (Eq. 1), :class:`BayesianRobot` (Eqs. 4, 6);
 - :class:`BeliefTracker` — the human's particle estimate b_H(b_R) on ``pyro.infer.SMCFilter``;
 - :func:`run_interaction` — Algorithm 1 over a batch of seeded episodes.
+
+Threads: the library runs torch on one intra-op thread (its tensors are small) unless the
+caller chose a count — :func:`set_threads`, ``torch.set_num_threads``, ``OMP_NUM_THREADS``
+or ``PFHDP_NUM_THREADS`` (see :mod:`pfhdp_torch.threads`).
 """
 
 import importlib as _importlib
@@ -40,6 +44,7 @@ _LAZY = {
     "build_agents": "simulate", "simulate": "simulate",
     "BatchedSMCFilter": "tracker", "BeliefTracker": "tracker", "TrackerGuide": "tracker",
     "TrackerModel": "tracker",
+    "set_threads": "threads",
 }
 
 
@@ -48,6 +53,9 @@ def __getattr__(name: str):
     if mod is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     # ("simulate" never gets here: the property of _Package below answers it)
+    # threads first: it applies the library's thread default once, before any other of
+    # its modules imports torch (pfhdp_torch.threads)
+    _importlib.import_module(".threads", __name__)
     value = globals()[name] = getattr(_importlib.import_module(f".{mod}", __name__), name)
     return value
 
@@ -101,6 +109,7 @@ __all__ = [
     "make_gridworld",
     "make_maze",
     "run_interaction",
+    "set_threads",
     "simulate",
     "value_iteration",
     "build_ecirl",

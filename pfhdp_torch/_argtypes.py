@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import math
 
-from ._numerics import MAX_RATIONALITY
-
 __all__ = ["add_device_option", "add_run_options", "bounded_float", "device_arg",
            "finite_float", "positive_float", "positive_int", "rationality", "seed_int"]
 
@@ -71,6 +69,8 @@ def bounded_float(lo: float, hi: float, *, open_lo: bool = False, why: str = "")
 
 def rationality(text: str) -> float:
     """A rationality β: a number in (0, MAX_RATIONALITY]."""
+    from ._numerics import MAX_RATIONALITY  # (torch: imported when a β is parsed)
+
     v = positive_float(text)
     if v > MAX_RATIONALITY:
         raise argparse.ArgumentTypeError(

@@ -6,19 +6,21 @@ Bad arguments or a malformed model file print one line ``pfhdp: error: …`` and
 with code 2; nothing is written then. Output paths are checked before the computation;
 every output (including ``--traces``) is staged and renamed into place only at the end.
 Ctrl-C prints one line ``pfhdp: interrupted`` and exits with code 130, leaving no
-half-written file.
+half-written file — at any moment, the start-up included: this module imports only the
+standard library, and :func:`main` puts the SIGINT handler in place before it imports
+anything else (torch alone takes seconds to import), inside the ``try`` that turns the
+interrupt into that line.
+
+    pfhdp models                 # the shipped model files, one line each
+    python -m pfhdp_torch …      # the same command line as ``pfhdp …``
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from functools import partial
-
-from ._argtypes import add_device_option, add_run_options
-from ._argtypes import positive_int as _positive_int
-from ._argtypes import rationality as _rationality
-from ._argtypes import seed_int as _seed_int
 
 __all__ = ["main"]
 
@@ -48,8 +50,15 @@ class _AlgoNames:
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The ``pfhdp`` parser; with ``command`` (the first argument) only the module that
     registers that subcommand is imported when it is known (:data:`_LIGHT_COMMANDS`)."""
+    from ._argtypes import add_device_option, add_run_options
+    from ._argtypes import positive_int as _positive_int
+    from ._argtypes import rationality as _rationality
+    from ._argtypes import seed_int as _seed_int
+
     p = _Parser(prog="pfhdp", description="PFHDP for value alignment in CIRL")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    m = sub.add_parser("models", help="list the model files a name finds, one line each")
+    m.set_defaults(func=_models)
     s = sub.add_parser("simulate", help="run episodes of a model and write metrics and a plot")
     s.add_argument("model", help="a model file (.toml) or the name of one in models/")
     s.add_argument("--algo", default="pfhdp", choices=_AlgoNames(), metavar="ALGO",
@@ -82,17 +91,19 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 _COMMAND_MODULES = ("pfhdp_torch.inference.cli", "pfhdp_torch.experiments.cli")
 
 
-#: subcommands whose module is imported alone when the command line names them (the
-#: others' modules — the experiments runner and its simulators — cost start-up time)
-_LIGHT_COMMANDS = {"fit-beta": "pfhdp_torch.inference.cli",
-                   "compare": "pfhdp_torch.inference.cli"}
+#: subcommands whose module is imported alone (or none, for ``models``) when the command
+#: line names them (the others' modules — the experiments runner and its simulators —
+#: cost start-up time)
+_LIGHT_COMMANDS = {"fit-beta": ("pfhdp_torch.inference.cli",),
+                   "compare": ("pfhdp_torch.inference.cli",),
+                   "models": ()}
 
 
-def _command_modules(only: str | None = None):
+def _command_modules(only: tuple[str, ...] | None = None):
     import importlib
 
     mods = []
-    for name in _COMMAND_MODULES if only is None else (only,):
+    for name in _COMMAND_MODULES if only is None else only:
         try:
             mods.append(importlib.import_module(name))
         except ModuleNotFoundError as exc:
@@ -102,6 +113,20 @@ def _command_modules(only: str | None = None):
 
 
 _RUN_FILES = ("metrics.csv", "summary.json", "belief.png")
+
+
+def _models(args) -> int:
+    """``pfhdp models``: name and one-line description of every model a name finds (the
+    shipped files; a file of ``./models`` that takes a name's place shows its path)."""
+    from ._models import list_models, models_dir
+
+    rows = list_models()
+    shipped = models_dir().resolve()
+    width = max((len(name) for name, _, _ in rows), default=0)
+    for name, path, description in rows:
+        where = "" if path.resolve().parent == shipped else f"  [{path}]"
+        print(f"{name:<{width}}  {description or '(no description)'}{where}")
+    return 0
 
 
 def _simulate(args) -> int:
@@ -193,13 +218,36 @@ def _simulate(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    from .errors import PFHDPError
+#: modules a subcommand needs, imported before Ctrl-C becomes an exception (see
+#: :mod:`pfhdp_torch.__main__`); every command but ``models`` needs numpy and torch
+_PRELOAD = {"models": (), "simulate": ("numpy", "torch", "pfhdp_torch.simulate",
+                                       "pfhdp_torch.plotting")}
 
+
+def _preload(command: str) -> None:
+    import importlib
+
+    for name in _PRELOAD.get(command, ("numpy", "torch")):
+        importlib.import_module(name)
+
+
+def _interrupt_raises() -> None:
+    """From here on Ctrl-C raises :class:`KeyboardInterrupt` (Python's own handler, in
+    place of the start-up one of :mod:`pfhdp_torch.__main__`); a SIGINT this process
+    inherited as ignored (a background job, ``nohup``) stays ignored."""
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def main(argv: list[str] | None = None) -> int:
     try:
+        from .errors import PFHDPError
+
         first = (sys.argv[1:] if argv is None else argv)[:1]
         parser = build_parser(first[0] if first else None)
         args = parser.parse_args(argv)
+        _preload(args.command)
+        _interrupt_raises()
         if args.command == "simulate":
             return _simulate(args)
         return args.func(args)

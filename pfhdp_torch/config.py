@@ -54,6 +54,7 @@ from pathlib import Path
 import tomllib
 import torch
 
+from ._models import list_models, model_description, models_dir
 from ._numerics import MAX_RATIONALITY
 from .devices import resolve_device
 from .errors import GameValidationError, ModelFileError
@@ -68,6 +69,8 @@ __all__ = [
     "TrackerConfig",
     "ModelShadowWarning",
     "is_shipped_model",
+    "list_models",
+    "model_description",
     "load_model",
     "models_dir",
     "resolve_model_path",
@@ -292,11 +295,6 @@ class ModelShadowWarning(UserWarning):
 def is_shipped_model(name: str) -> bool:
     """Whether ``name`` is the name of a model shipped in :func:`models_dir`."""
     return (models_dir() / f"{name}.toml").is_file()
-
-
-def models_dir() -> Path:
-    """The repository's ``models/`` folder (beside the package)."""
-    return Path(__file__).resolve().parents[1] / "models"
 
 
 def resolve_model_path(model: str | Path) -> Path:

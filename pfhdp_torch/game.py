@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from . import threads as _threads  # noqa: F401  (applies the library's thread default)
 from .devices import canonical_device
 from .errors import GameValidationError
 

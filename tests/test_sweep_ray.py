@@ -8,7 +8,6 @@ from __future__ import annotations
 import os
 import socket
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -128,15 +127,17 @@ def test_reproduce_on_ray_is_byte_identical_to_local(tmp_path, capsys):
     _same(tmp_path / "local", tmp_path / "ray")
 
 
-def test_unreachable_cluster_is_an_error_at_once(tmp_path, capsys):
+def test_unreachable_cluster_is_an_error_at_once(tmp_path, capsys, monkeypatch):
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     (tmp_path / "spec.toml").write_text(SPEC)
-    t0 = time.perf_counter()
+    # "at once": refused by the connection probe before ray.init, whose retries are the hang
+    init_calls = []
+    monkeypatch.setattr(ray, "init", lambda *a, **k: init_calls.append(a or k))
     assert main(["sweep", str(tmp_path / "spec.toml"), "--out", str(tmp_path / "o"),
                  "--executor", "ray", "--address", f"127.0.0.1:{port}"]) == 2
-    assert time.perf_counter() - t0 < 30
+    assert init_calls == []
     err = capsys.readouterr().err
     assert f"--address '127.0.0.1:{port}': cannot reach a Ray cluster there" in err
     with pytest.raises(ExecutorError, match="expected HOST:PORT"):
