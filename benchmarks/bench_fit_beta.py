@@ -26,7 +26,7 @@ Four parts (all single-threaded torch):
     python benchmarks/bench_fit_beta.py sbc --draws 100 --out sbc.jsonl --png sbc.png
     python benchmarks/bench_fit_beta.py timing --fits share --check-grid
     python benchmarks/bench_fit_beta.py error --beta 0.5 --reps 10 --out err.jsonl
-    python benchmarks/bench_fit_beta.py table rec.jsonl          # the README table
+    python benchmarks/bench_fit_beta.py table rec.jsonl          # the tables of docs/calibration.md
     python benchmarks/bench_fit_beta.py recovery --smoke          # seconds: pipeline check
 """
 

@@ -210,10 +210,11 @@ class DifferentiableTracker(BeliefTracker):
     grad. With ``beta_r=None`` the robot's own β_R is used.
 
     Args:
-        robot, num_particles, kappa, jitter_floor, prior_concentration, ess_threshold,
-        backend: as :class:`~pfhdp_torch.tracker.BeliefTracker` (both backends keep the
-            graph: ``"fused"`` runs the model code directly, ``"pyro"`` through
-            ``SMCFilter.step``).
+        robot, num_particles, kappa, jitter_floor, prior_concentration: as
+            :class:`~pfhdp_torch.tracker.BeliefTracker`.
+        ess_threshold, backend: as :class:`~pfhdp_torch.tracker.BeliefTracker` (both
+            backends keep the graph: ``"fused"`` runs the model code directly, ``"pyro"``
+            through ``SMCFilter.step``).
         resampling, soft_mixing: as :class:`DifferentiableSMCFilter`.
     """
 

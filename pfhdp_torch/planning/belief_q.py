@@ -58,7 +58,7 @@ __all__ = [
 
 #: the human's model of the robot inside her planning (docs/model.md §2.3)
 ROBOT_MODELS = ("soft", "argmax")
-#: the default reading (chosen by measurement, see the README's "Reproducing the paper")
+#: the default reading (chosen by measurement, see docs/claims.md)
 DEFAULT_ROBOT_MODEL = "soft"
 
 
