@@ -7,8 +7,6 @@ import math
 import os
 import sys
 
-from ._numerics import MAX_RATIONALITY
-
 __all__ = ["add_device_option", "add_run_options", "bounded_float", "cpu_count", "cpus_arg",
            "device_arg", "finite_float", "positive_float", "positive_int", "rationality",
            "seed_int"]
@@ -98,6 +96,8 @@ def bounded_float(lo: float, hi: float, *, open_lo: bool = False, why: str = "")
 
 def rationality(text: str) -> float:
     """A rationality β: a number in (0, MAX_RATIONALITY]."""
+    from ._numerics import MAX_RATIONALITY  # (torch: imported when a β is parsed)
+
     v = positive_float(text)
     if v > MAX_RATIONALITY:
         raise argparse.ArgumentTypeError(
