@@ -23,8 +23,8 @@ A model file has the sections below; every key is optional except ``game.env``::
     rejuvenation = "move"                    # "move" (resample-move), "jitter" or "none"
     kappa = 200.0                            # jitter κ (rejuvenation = "jitter"); 0: none
     jitter_floor = 1e-3
-    move_every = 10                          # a move after every 10th step
-    move_window = 10                         # replay ≤ 10 steps; 0: the whole history
+    move_every = 10                          # the first move after step 10, spacing ≥ 10
+    move_growth = 2.0                        # spacing grows ×2 (moves after 10, 20, 40, …)
     move_steps = 1                           # MH iterations per move
     move_scale = 1.0                         # random-walk step / (2.38 / √(Θ − 1))
     ess_threshold = 1.0                      # resample when ESS < threshold · N_b
@@ -103,7 +103,7 @@ class TrackerConfig:
     kappa: float = 200.0
     jitter_floor: float = 1e-3
     move_every: int = 10
-    move_window: int = 10
+    move_growth: float = 2.0
     move_steps: int = 1
     move_scale: float = 1.0
     ess_threshold: float = 1.0
@@ -117,7 +117,7 @@ class TrackerConfig:
 
         move, kappa = None, None
         if self.rejuvenation == "move":
-            move = ResampleMove(every=self.move_every, window=self.move_window or None,
+            move = ResampleMove(every=self.move_every, growth=self.move_growth,
                                 steps=self.move_steps, scale=self.move_scale)
         elif self.rejuvenation == "jitter":
             kappa = self.kappa or None
@@ -381,6 +381,8 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
         if not isinstance(raw, dict):
             raise ModelFileError(f"{where}: [{sec}] must be a table")
         names = {f.name for f in fields(cls)}
+        if sec == "tracker" and "move_window" in raw:
+            raw = _drop_move_window(where, raw)
         for key in raw:
             if key not in names:
                 raise ModelFileError(
@@ -420,6 +422,18 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
     return ModelConfig(name=nm, game=dict(game), path=path, **sections)
 
 
+def _drop_move_window(where, raw: dict) -> dict:
+    """``[tracker] move_window``: 0 (the whole history) is what every move now replays, so
+    it is dropped; a window W ≥ 1 (the removed windowed move, whose Gaussian summary of the
+    evidence before the window biased the tracker) is refused."""
+    if raw["move_window"] != 0:
+        raise ModelFileError(
+            f"{where}: [tracker] move_window = {raw['move_window']!r} is no longer supported "
+            "(the windowed move was biased): every move replays the whole history; set "
+            "move_growth for the spacing of the moves, or move_window = 0")
+    return {k: v for k, v in raw.items() if k != "move_window"}
+
+
 def _check_tracker(where: str, t: TrackerConfig) -> None:
     """Validate the rejuvenation, move, ESS and initial-guess keys of ``[tracker]``."""
     for key, allowed in (("rejuvenation", ("move", "jitter", "none")),
@@ -428,10 +442,7 @@ def _check_tracker(where: str, t: TrackerConfig) -> None:
             raise ModelFileError(f"{where}: {key} must be one of {list(allowed)}, "
                                  f"got {getattr(t, key)!r}")
     t.move_every = _check_number(where, "move_every", t.move_every, kind=int, minimum=1)
-    t.move_window = _check_number(where, "move_window", t.move_window, kind=int, minimum=0)
-    if t.move_window > t.move_every:
-        raise ModelFileError(f"{where}: move_window must be ≤ move_every = {t.move_every} "
-                             f"(or 0 for the whole history), got {t.move_window}")
+    t.move_growth = _check_number(where, "move_growth", t.move_growth, kind=float, minimum=1)
     t.move_steps = _check_number(where, "move_steps", t.move_steps, kind=int, minimum=1)
     t.move_scale = _check_number(where, "move_scale", t.move_scale, kind=float, minimum=0,
                                  strict=True)

@@ -144,13 +144,16 @@ def estimate_interaction(game, *, depth_h: int, depth_r: int, num_particles: int
 
 def tracker_factor(tracker_cfg, steps: int) -> float:
     """Work of the tracker per step in units of one weighting: 1, plus for resample-move
-    rejuvenation ``move_steps`` replays of ``move_window`` steps (the whole history when
-    0, on average T / 2) every ``move_every`` steps."""
+    rejuvenation the replays of its moves over ``steps`` steps (``move_steps`` replays of
+    the whole history after each move of the geometric schedule), per step."""
     if getattr(tracker_cfg, "rejuvenation", None) != "move":
         return 1.0
-    every = max(1, int(getattr(tracker_cfg, "move_every", 1) or 1))
-    window = int(getattr(tracker_cfg, "move_window", 0) or 0) or max(1, steps // 2)
-    return 1.0 + int(getattr(tracker_cfg, "move_steps", 1) or 1) * window / every
+    from .tracker import ResampleMove
+
+    move = ResampleMove(every=max(1, int(getattr(tracker_cfg, "move_every", 1) or 1)),
+                        growth=float(getattr(tracker_cfg, "move_growth", 2.0)),
+                        steps=int(getattr(tracker_cfg, "move_steps", 1) or 1))
+    return 1.0 + move.replayed_steps(steps) / max(1, steps)
 
 
 def estimate_fit(game, *, depth_h: int, depth_r: int, num_particles: int, traces: int,

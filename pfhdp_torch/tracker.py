@@ -13,8 +13,9 @@ static b_R⁽⁰⁾ given the shared history (s, a_R, a_H), and the filtering po
 p(b_R⁽⁰⁾ | a_R⁽⁰:ᵗ⁾) ∝ p(b_R⁽⁰⁾) Π_τ π_R(a_R⁽ᵗ⁾ | s⁽ᵗ⁾, F_τ(b_R⁽⁰⁾)). The jitter (the
 paper's literal reading) is an uncorrected random walk on top of it. The alternative,
 :class:`ResampleMove` (Gilks & Berzuini 2001; Chopin 2002), is a Metropolis–Hastings
-move run by the filter after resampling that leaves this posterior invariant (see its
-docstring for the bounded-window approximation).
+move on b_R⁽⁰⁾ run by the filter after resampling, with the whole history replayed: it
+leaves this posterior invariant, and its moves are spaced geometrically so that their
+replays cost a bounded number of filter steps per step (see its docstring).
 
 :class:`TrackerModel` / :class:`TrackerGuide` are the Pyro model/guide pair with
 ``init(state, ...)`` and ``step(state, ...)``; :class:`BatchedSMCFilter` is a subclass
@@ -180,31 +181,21 @@ def alr_inv(y: torch.Tensor) -> torch.Tensor:
     return b.clamp_min(torch.finfo(b.dtype).tiny)
 
 
-def weighted_gaussian(y: torch.Tensor, log_w: torch.Tensor, floor: float
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and Cholesky factor of the weighted covariance of a particle cloud.
+def cloud_cholesky(y: torch.Tensor, log_w: torch.Tensor, floor: float) -> torch.Tensor:
+    """Cholesky factor of the weighted covariance of a particle cloud (the random walk's
+    shape): Σ = Σ_i w_i (y_i − ȳ)(y_i − ȳ)ᵀ + floor · I, ȳ = Σ_i w_i y_i.
 
     Args:
         y: ``[particle, batch, d]``; log_w: normalised log-weights ``[particle, batch]``.
         floor: added to the diagonal of the covariance (keeps a degenerate cloud regular).
     Returns:
-        ``(mean [batch, d], chol [batch, d, d])``.
+        ``chol [batch, d, d]``, lower triangular with L Lᵀ = Σ.
     """
     w = log_w.exp().unsqueeze(-1)  # [N, E, 1]
-    mean = (w * y).sum(0)
-    dev = y - mean
+    dev = y - (w * y).sum(0)
     cov = torch.einsum("nei,nej->eij", w * dev, dev)
     cov = cov + floor * torch.eye(y.shape[-1], dtype=y.dtype, device=y.device)
-    return mean, torch.linalg.cholesky(cov)
-
-
-def gaussian_log_density(y: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor
-                         ) -> torch.Tensor:
-    """log N(y; mean, L Lᵀ) up to a constant, ``y [particle, batch, d]``, ``mean [batch, d]``,
-    ``chol [batch, d, d]`` → ``[particle, batch]``."""
-    dev = (y - mean).unsqueeze(-1)  # [N, E, d, 1]
-    z = torch.linalg.solve_triangular(chol.expand(y.shape[0], *chol.shape), dev, upper=False)
-    return -0.5 * z.squeeze(-1).square().sum(-1)
+    return torch.linalg.cholesky(cov)
 
 
 def dirichlet_alr_log_density(b: torch.Tensor, concentration: torch.Tensor) -> torch.Tensor:
@@ -232,68 +223,86 @@ def _log_uniforms(generators, n: int, dtype) -> torch.Tensor:
 class ResampleMove:
     """The resample-move rejuvenation of the tracker (Gilks & Berzuini 2001; Chopin 2002).
 
-    Applies when the tracker has no jitter (κ = None): then b_R⁽ᵗ⁾ = F_{a→t}(b_R⁽ᵃ⁾) is a
-    deterministic function of the belief at any earlier *anchor* step a, given the shared
-    history (s, a_R, a_H), and the filtering posterior of the anchor belief z = b_R⁽ᵃ⁾ is
+    Applies when the tracker has no jitter (κ = None): then b_R⁽ᵗ⁾ = F_t(b_R⁽⁰⁾) is a
+    deterministic function of the robot's initial belief z = b_R⁽⁰⁾ given the shared
+    history (s, a_R, a_H), and the filtering posterior of z after weighing on a_R⁽ᵗ⁾ is
 
-        π_t(z) ∝ p_a(z) · Π_{τ=a}^{t} π_R(a_R⁽ᵗ⁾ | s⁽ᵗ⁾, F_{a→τ}(z))              (Eq. 11)
+        π_t(z) ∝ p_0(z) · Π_{τ=0}^{t} π_R(a_R⁽ᵗ⁾ | s⁽ᵗ⁾, F_τ(z))                     (Eq. 11)
 
-    with p_a the law of b_R⁽ᵃ⁾ given a_R⁽⁰:ᵃ⁻¹⁾. After the weighing (and resampling) of
-    every ``every``-th step, each particle makes ``steps`` Metropolis–Hastings moves on z:
-    a Gaussian random walk y' = y + s L ε in additive log-ratio coordinates y = alr(z),
-    with L Lᵀ the covariance of the current particle cloud of y (the same for all particles
-    of an episode, so the proposal is symmetric) and s = ``scale`` · 2.38 / √(Θ − 1); the
-    deterministic updates (the robot's Eq. 6) are replayed from z' to step t, and z' is
-    accepted with probability min(1, π_t(z') / π_t(z)). The particle's own log π_t(z) is
-    carried along (state ``log_lik``), so only the proposal is replayed. An atom prior
-    (exact checks) uses the prior itself as an independence proposal instead.
+    with p_0 the tracker's prior. After the weighing (and resampling) of a move step t,
+    each particle makes ``steps`` Metropolis–Hastings moves on z: a Gaussian random walk
+    y' = y + s L ε in additive log-ratio coordinates y = alr(z), with L Lᵀ the weighted
+    covariance of the episode's cloud of y (the same for all its particles, so the
+    proposal is symmetric) and s = ``scale`` · 2.38 / √(Θ − 1); the robot's updates
+    (Eq. 6) are replayed from z' over the whole history 0 … t, and z' is accepted with
+    probability min(1, π_t(z') / π_t(z)). In y a Dirichlet(α) prior has density
+    ∝ Π_θ z_θ^{α_θ} (the Jacobian Π_θ z_θ of alr⁻¹ included). The particle's own
+    log-likelihood since step 0 is carried along (state ``log_lik``), so only the
+    proposals are replayed. An atom prior (exact checks) is its own independence proposal.
+    Every move leaves π_t invariant: nothing in it is approximate.
 
-    Anchors and cost. With ``window=None`` the anchor is step 0 and p_0 is the tracker's
-    prior: the move is exact (π_t-invariant), but a move at step t replays t + 1 steps.
-    With ``window = W`` (1 ≤ W ≤ every) the anchor of the move after step t is
-    a = t − W + 1, so a move replays at most W steps and the mean cost per step is
-    (W / every) planner evaluations of the particle set on top of the filter's own one.
-    Then p_a is only known through the particle cloud at step a; it is replaced by the
-    logistic-normal law whose mean and covariance (in y) are the weighted moments of the
-    predicted cloud at step a (before weighing on a_R⁽ᵃ⁾). That Gaussian summary of the
-    evidence before the window is the one approximation; while the first window reaches
-    step 0 (a ≤ 0) the exact prior is used.
+    Schedule and cost. Moves follow the weighing of the steps t with t + 1 in
+
+        m_0 = every,   m_{k+1} = m_k + max(every, ⌈(growth − 1) · m_k⌉),
+
+    and a move after step t replays t + 1 steps (``steps`` times). Since m_{k+1} ≥
+    growth · m_k, the replays of the moves up to step T add up to at most
+    steps · T · growth / (growth − 1) particle-set evaluations: a bounded number per step
+    (≤ 2 · steps at growth 2), whatever T. The spacing grows like the posterior's
+    concentration: for a static quantity with n observations the posterior's width
+    shrinks like n^{-1/2}, so after a move at m_k the resampled cloud keeps a fixed share
+    of distinct particles until about growth · m_k. ``growth = 1`` moves every ``every``
+    steps (a cost that grows with t).
 
     Args:
-        every: move after the weighing of steps t with (t + 1) divisible by ``every``.
-        window: W, the most steps a move replays (``None``: the whole history, exact).
+        every: the first move follows step ``every − 1``; the least spacing of moves.
+        growth: how the spacing grows (≥ 1; > 1 bounds the cost per step).
         steps: Metropolis–Hastings iterations per move.
         scale: multiplies the random walk's standard step 2.38 / √(Θ − 1).
         floor: added to the diagonal of the clouds' covariances (in y units²).
     """
 
-    def __init__(self, *, every: int = 10, window: int | None = 10, steps: int = 1,
+    def __init__(self, *, every: int = 10, growth: float = 2.0, steps: int = 1,
                  scale: float = 1.0, floor: float = 1e-4):
         for name, v in (("every", every), ("steps", steps)):
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"ResampleMove {name} must be an integer ≥ 1, got {v!r}")
-        if window is not None and not (isinstance(window, int) and not isinstance(window, bool)
-                                       and 1 <= window <= every):
-            raise ValueError(
-                f"ResampleMove window must be None or an integer in [1, every = {every}], "
-                f"got {window!r}")
+        if not (isinstance(growth, (int, float)) and not isinstance(growth, bool)
+                and math.isfinite(growth) and growth >= 1):
+            raise ValueError(f"ResampleMove growth must be a finite number ≥ 1, got {growth!r}")
         for name, v in (("scale", scale), ("floor", floor)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"ResampleMove {name} must be a finite number > 0, got {v!r}")
-        self.every, self.window, self.steps = every, window, steps
+        self.every, self.growth, self.steps = every, float(growth), steps
         self.scale, self.floor = float(scale), float(floor)
 
     def __repr__(self) -> str:
-        return (f"ResampleMove(every={self.every}, window={self.window}, steps={self.steps}, "
+        return (f"ResampleMove(every={self.every}, growth={self.growth}, steps={self.steps}, "
                 f"scale={self.scale}, floor={self.floor})")
 
-    def is_move_step(self, t: int) -> bool:
-        """Whether a move follows the weighing of step t."""
-        return (t + 1) % self.every == 0
+    def next_move(self, m: int) -> int:
+        """m_{k+1} from m_k (the number of steps weighed at a move)."""
+        return m + max(self.every, math.ceil((self.growth - 1.0) * m - 1e-9))
 
-    def is_anchor_step(self, t: int) -> bool:
-        """Whether step t (t ≥ 1) is the anchor of the next move (window mode only)."""
-        return self.window is not None and t >= 1 and (t + self.window) % self.every == 0
+    def is_move_step(self, t: int) -> bool:
+        """Whether a move follows the weighing of step t (0-based): t + 1 ∈ {m_k}."""
+        m = self.every
+        while m < t + 1:
+            m = self.next_move(m)
+        return m == t + 1
+
+    def move_steps(self, horizon: int) -> list[int]:
+        """The steps t < ``horizon`` after which a move runs."""
+        out, m = [], self.every
+        while m <= horizon:
+            out.append(m - 1)
+            m = self.next_move(m)
+        return out
+
+    def replayed_steps(self, horizon: int) -> int:
+        """Σ over the moves of a run of ``horizon`` steps of the steps each replays
+        (times ``steps``): the move's cost in particle-set evaluations."""
+        return self.steps * sum(t + 1 for t in self.move_steps(horizon))
 
 
 # ------------------------------------------------------------------ model/guide
@@ -492,8 +501,8 @@ class BatchedSMCFilter(SMCFilter):
     and systematic resampling run per batch element with uniforms from explicit
     generators; each step records the ESS before resampling (:attr:`last_ess`,
     ``[batch]``) and the log-evidence increment log Σ_i w̄_i p(y|x_i) (:attr:`log_evidence`);
-    with ``move`` a :class:`ResampleMove` step follows the resampling of every
-    ``move.every``-th step (the model must have no jitter). The move needs the shared
+    with ``move`` a :class:`ResampleMove` step follows the resampling of the steps of its
+    schedule (the model must have no jitter). The move needs the shared
     history: :meth:`record_step` and :meth:`record_human_action` feed it.
 
     Args:
@@ -552,8 +561,6 @@ class BatchedSMCFilter(SMCFilter):
         self._hist_s: list[torch.Tensor] = []
         self._hist_ar: list[torch.Tensor] = []
         self._hist_ah: list[torch.Tensor] = []
-        self._anchor_t = 0
-        self._anchor = None  # None: the prior; else (mean [batch, d], chol [batch, d, d])
 
     # ------------------------------------------------------------ history
     def record_step(self, state: torch.Tensor, action_r: torch.Tensor) -> None:
@@ -573,17 +580,11 @@ class BatchedSMCFilter(SMCFilter):
     # ------------------------------------------------------------ weighing
     def init(self, ctx, *args, **kwargs):
         self._ctx = ctx
-        self._check_move_prior(ctx)
         super().init(ctx, *args, **kwargs)
 
     def step(self, ctx, *args, **kwargs):
         self._ctx = ctx
         super().step(ctx, *args, **kwargs)
-
-    def _check_move_prior(self, ctx) -> None:
-        if (self.move is not None and self.move.window is not None
-                and isinstance(ctx["prior"], _SeededAtoms)):
-            raise ValueError("a ResampleMove with an atom prior needs window=None (exact)")
 
     @torch.no_grad()
     def _update_weights(self, model_trace, guide_trace):
@@ -623,21 +624,13 @@ class BatchedSMCFilter(SMCFilter):
 
     @torch.no_grad()
     def _track_anchor(self, inc: torch.Tensor) -> None:
-        """Per particle: the belief at the anchor step (``b_anchor``) and the log-likelihood
-        of the robot's actions since then (``log_lik``), ``[particle, batch(, theta)]``."""
-        st, t = self.state, self.num_steps
-        if not self._initialised:  # the prior draw: the anchor is step 0, exact prior
+        """Per particle: its initial belief z = b_R⁽⁰⁾ (``b_anchor``) and the log-likelihood
+        log Π_τ π_R(a_R⁽ᵗ⁾ | s⁽ᵗ⁾, F_τ(z)) of the robot's actions so far (``log_lik``),
+        ``[particle, batch(, theta)]``; resampling copies both with the particle."""
+        st = self.state
+        if not self._initialised:  # the prior draw
             dict.__setitem__(st, "b_anchor", st["b_R"])
             dict.__setitem__(st, "log_lik", torch.zeros_like(st._log_weights))
-            return
-        if self.move.is_anchor_step(t):
-            # the predicted cloud at step t (weights before weighing on a_R⁽ᵗ⁾) stands for
-            # the law of b_R⁽ᵗ⁾ given a_R⁽⁰:ᵗ⁻¹⁾: its Gaussian summary in alr coordinates
-            b = st["b_R"]
-            self._anchor = weighted_gaussian(alr(b), st._log_weights, self.move.floor)
-            self._anchor_t = t
-            dict.__setitem__(st, "b_anchor", b)
-            dict.__setitem__(st, "log_lik", inc)
         else:
             dict.__setitem__(st, "log_lik", st["log_lik"] + inc)
 
@@ -654,7 +647,6 @@ class BatchedSMCFilter(SMCFilter):
     def init_fused(self, ctx, *args, **kwargs):
         """:meth:`init` running the model's tensor code directly (no Pyro tracing)."""
         self._ctx = ctx
-        self._check_move_prior(ctx)
         self.model.init_fused(self.state, ctx, *args, **kwargs)
         self._weigh(torch.zeros_like(self.state._log_weights))
         self._maybe_importance_resample()
@@ -716,10 +708,12 @@ class BatchedSMCFilter(SMCFilter):
     @torch.no_grad()
     def _move(self) -> None:
         """The Metropolis–Hastings move of :class:`ResampleMove` for every particle of
-        every episode at once (after the weighing and resampling of step t)."""
+        every episode at once (after the weighing and resampling of step t): proposals z'
+        for z = b_R⁽⁰⁾, the whole history replayed from them, accepted with probability
+        min(1, p_0(z') L_t(z') / (p_0(z) L_t(z))) (densities of y = alr(z))."""
         mv, st = self.move, self.state
         n, gens, dtype = self.num_particles, self.generators, self.dtype
-        t, a = self.num_steps - 1, self._anchor_t
+        t = self.num_steps - 1
         if len(self._hist_s) != t + 1 or len(self._hist_ah) < t:
             raise RuntimeError("the move needs the history: record_step before every step "
                                "and record_human_action after it")
@@ -727,21 +721,19 @@ class BatchedSMCFilter(SMCFilter):
         d = z.shape[-1] - 1
         if d == 0:
             return
-        states = torch.stack(self._hist_s[a:t + 1], 1)  # [batch, time]
-        actions_r = torch.stack(self._hist_ar[a:t + 1], 1)
-        actions_h = (torch.stack(self._hist_ah[a:t], 1) if t > a
+        states = torch.stack(self._hist_s[:t + 1], 1)  # [batch, time]
+        actions_r = torch.stack(self._hist_ar[:t + 1], 1)
+        actions_h = (torch.stack(self._hist_ah[:t], 1) if t > 0
                      else torch.zeros(self.batch_size, 0, dtype=torch.long, device=z.device))
         prior = self._ctx["prior"]
-        atoms = self._anchor is None and isinstance(prior, _SeededAtoms)
+        atoms = isinstance(prior, _SeededAtoms)
 
-        def anchor_log_density(b):
-            if atoms:
+        def prior_log_density(b):  # log p_0 of alr(b), up to a constant
+            if atoms:  # the independence proposal is the prior: it cancels
                 return torch.zeros(b.shape[:-1], dtype=dtype, device=b.device)
-            if self._anchor is None:  # Dirichlet prior at step 0
-                return dirichlet_alr_log_density(b, prior.concentration)
-            return gaussian_log_density(alr(b), *self._anchor)
+            return dirichlet_alr_log_density(b, prior.concentration)
 
-        log_p = anchor_log_density(z)
+        log_p = prior_log_density(z)
         accepted = torch.zeros_like(log_lik)
         step = mv.scale * 2.38 / math.sqrt(d)
         for _ in range(mv.steps):
@@ -749,13 +741,13 @@ class BatchedSMCFilter(SMCFilter):
                 z_new = prior.expand((n, self.batch_size)).sample()
             else:  # random walk in alr coordinates, scaled by the cloud's covariance
                 y = alr(z)
-                _, chol = weighted_gaussian(y, st._log_weights, mv.floor)
+                chol = cloud_cholesky(y, st._log_weights, mv.floor)
                 # drawn on the generators' device and moved: the same draws on any device
                 eps = _normals(gens, n, d, dtype).to(z.device).unsqueeze(-1)  # [N, E, d, 1]
                 z_new = alr_inv(y + step * (chol @ eps).squeeze(-1))
-            log_p_new = anchor_log_density(z_new)
+            log_p_new = prior_log_density(z_new)
             b_new, hl_new, ll_new = self.model.replay(z_new, states, actions_r, actions_h)
-            log_ratio = log_p_new + ll_new - log_p - log_lik
+            log_ratio = log_p_new + ll_new - log_p - log_lik  # log π_t(z') − log π_t(z)
             acc = _log_uniforms(gens, n, dtype).to(z.device) < log_ratio  # [N, E]
             z = torch.where(acc[..., None], z_new, z)
             log_p = torch.where(acc, log_p_new, log_p)

@@ -543,10 +543,11 @@ def test_resample_move_counts_in_the_time_estimate():
     from pfhdp_torch.resources import tracker_factor
 
     cfg = load_model("chefworld-4x3").tracker
-    cfg.rejuvenation, cfg.move_every, cfg.move_window, cfg.move_steps = "move", 10, 10, 1
-    assert tracker_factor(cfg, 200) == 2.0
-    cfg.move_window = 0  # the whole history: on average T / 2 steps
-    assert tracker_factor(cfg, 200) == 11.0
+    cfg.rejuvenation, cfg.move_every, cfg.move_growth, cfg.move_steps = "move", 10, 2.0, 1
+    # moves after steps 10, 20, 40, 80, 160, each replaying the whole history
+    assert tracker_factor(cfg, 200) == 1.0 + 310 / 200
+    cfg.move_growth = 1.0  # a move every 10 steps: on average T / 2 steps each
+    assert tracker_factor(cfg, 200) == 1.0 + sum(range(10, 201, 10)) / 200
     cfg.rejuvenation = "jitter"
     assert tracker_factor(cfg, 200) == 1.0
 

@@ -128,7 +128,7 @@ def test_seeds_list_default_steps_and_model_file_relative_to_the_spec(tmp_path):
     ('"human.beta" = 2.0\n', "'human.beta' must be a list of values"),
     ('"human.beta" = [1.0, 1.0]\n', "'human.beta': 1.0 is listed more than once"),
     ('"tracker.rejuvenation" = ["move", "sometimes"]\n', "rejuvenation must be one of"),
-    ('"tracker.move_window" = [20]\n', "move_window must be ≤ move_every"),
+    ('"tracker.move_growth" = [0.5]\n', "move_growth must be a number ≥ 1"),
     ('"game.num_dishes" = [3]\n', "[game] section of model 'chefworld-4x3'"),
     ('"game.env" = ["gridworld-v0"]\n', "'game.env' cannot be swept"),
     ('"run.steps" = [5]\n', "give the number of steps once"),

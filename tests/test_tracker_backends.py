@@ -6,12 +6,12 @@ import torch
 from pfhdp_torch import BayesianRobot, BeliefSpacePlanner, BeliefTracker, CIRLGame
 from pfhdp_torch.tracker import ResampleMove
 
-# rejuvenation variants: jitter κ, none, resample-move (exact and windowed)
+# rejuvenation variants: jitter κ, none, resample-move (every 3 steps, geometric)
 REJUVENATION = {
     "none": {"kappa": None},
     "jitter": {"kappa": 200.0},
-    "move-exact": {"kappa": None, "move": ResampleMove(every=3, window=None, steps=2)},
-    "move-window": {"kappa": None, "move": ResampleMove(every=3, window=2)},
+    "move-every": {"kappa": None, "move": ResampleMove(every=3, growth=1.0, steps=2)},
+    "move-geometric": {"kappa": None, "move": ResampleMove(every=2, growth=2.0)},
 }
 
 
@@ -23,9 +23,7 @@ def _game(dtype):
         next_state=torch.randint(0, S, (S, AH, AR), generator=g), dtype=dtype)
 
 
-# an atom prior admits only the exact move (window=None): no "move-window" case for it
-_CASES = [(r, p) for r in REJUVENATION for p in ("flat", "guess", "atoms")
-          if not (p == "atoms" and r == "move-window")]
+_CASES = [(r, p) for r in REJUVENATION for p in ("flat", "guess", "atoms")]
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

@@ -19,11 +19,11 @@ def _cfg(**tracker):
     return parse_model({**BASE, "tracker": tracker}, name="t")
 
 
-def test_default_is_the_windowed_resample_move():
+def test_default_is_the_exact_resample_move_on_a_geometric_schedule():
     cfg = _cfg()
     tr = build_agents(cfg).tracker
     assert tr.model.kappa is None and isinstance(tr.move, ResampleMove)
-    assert (tr.move.every, tr.move.window, tr.move.steps) == (10, 10, 1)
+    assert (tr.move.every, tr.move.growth, tr.move.steps) == (10, 2.0, 1)
     assert tr.ess_threshold == 1.0 and tr.human_guess == "given"
 
 
@@ -34,18 +34,21 @@ def test_jitter_none_and_exact_move_from_the_file():
     assert tr.model.kappa is None and tr.move is None
     tr = build_agents(_cfg(rejuvenation="none")).tracker
     assert tr.model.kappa is None and tr.move is None
-    tr = build_agents(_cfg(move_every=4, move_window=0, move_steps=2, move_scale=0.5,
+    tr = build_agents(_cfg(move_every=4, move_growth=1.5, move_steps=2, move_scale=0.5,
                            ess_threshold=0.5)).tracker
-    assert (tr.move.every, tr.move.window, tr.move.steps, tr.move.scale) == (4, None, 2, 0.5)
+    assert (tr.move.every, tr.move.growth, tr.move.steps, tr.move.scale) == (4, 1.5, 2, 0.5)
     assert tr.ess_threshold == 0.5
+    # move_window = 0 (the whole history) is what every move replays: still accepted
+    tr = build_agents(_cfg(move_every=4, move_window=0)).tracker
+    assert (tr.move.every, tr.move.growth) == (4, 2.0)
 
 
 @pytest.mark.parametrize("tracker, match", [
     ({"rejuvenation": "mcmc"}, r"\[tracker\]: rejuvenation must be one of"),
     ({"human_guess": "maybe"}, r"\[tracker\]: human_guess must be one of"),
     ({"move_every": 0}, r"move_every must be an integer ≥ 1"),
-    ({"move_every": 5, "move_window": 6}, r"move_window must be ≤ move_every = 5"),
-    ({"move_window": -1}, r"move_window must be an integer ≥ 0"),
+    ({"move_window": 10}, r"\[tracker\] move_window = 10 is no longer supported"),
+    ({"move_growth": 0.5}, r"move_growth must be a number ≥ 1"),
     ({"move_steps": 0}, r"move_steps must be an integer ≥ 1"),
     ({"move_scale": 0.0}, r"move_scale must be a number > 0"),
     ({"ess_threshold": 1.5}, r"ess_threshold must lie in \(0, 1\]"),
@@ -57,7 +60,7 @@ def test_bad_tracker_keys_name_the_key(tracker, match):
 
 
 def test_round_trip_keeps_the_tracker_keys(tmp_path):
-    cfg = _cfg(rejuvenation="jitter", move_window=3, human_guess="random", ess_threshold=0.7)
+    cfg = _cfg(rejuvenation="jitter", move_growth=3.0, human_guess="random", ess_threshold=0.7)
     p = tmp_path / "m.toml"
     p.write_text(cfg.to_toml())
     assert load_model(p).tracker == cfg.tracker

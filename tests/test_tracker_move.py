@@ -105,7 +105,7 @@ def test_tracker_with_move_converges_to_exact_enumeration(beta_r):
     mae, acc = {}, {}
     for n in (10, 100, 1000):
         tr = BeliefTracker(robot, num_particles=n, kappa=None,
-                           move=ResampleMove(every=2, window=None))
+                           move=ResampleMove(every=2, growth=1.0))
         est = _run(tr, range(20), history, atoms=(torch.as_tensor(atoms), torch.as_tensor(probs)))
         mae[n] = float((est - exact[:, None, :]).abs().mean())
         acc[n] = float(tr.acceptance.mean())
@@ -191,7 +191,7 @@ def _moved(case, *, steps=5, seed=0):
     start = case["start"]
     n = start.shape[0]
     tr = BeliefTracker(case["robot"], num_particles=n, kappa=None, prior_concentration=CONC,
-                       move=ResampleMove(every=HIST_STEPS, window=None, steps=steps))
+                       move=ResampleMove(every=HIST_STEPS, growth=1.0, steps=steps))
     tr.reset([torch.Generator().manual_seed(seed)],
              initial_guess=torch.tensor([GUESS], dtype=F64))
     f = tr.filter
@@ -262,8 +262,8 @@ def test_invariance_test_rejects_a_broken_move(invariance_case, monkeypatch, mut
     assert min(_ks_all(invariance_case, moved, log_lik)) < 1e-6
 
 
-# ================================================================ windows and options
-def test_window_bounds_the_replay_and_first_window_is_exact(monkeypatch):
+# =============================================================== schedule and options
+def test_moves_replay_the_whole_history_on_a_geometric_schedule(monkeypatch):
     robot = _robot(_game(), 1.0)
     lengths = []
     real = tracker_mod.TrackerModel.replay
@@ -274,40 +274,51 @@ def test_window_bounds_the_replay_and_first_window_is_exact(monkeypatch):
         return real(self, b0, states, actions_r, actions_h)
 
     monkeypatch.setattr(tracker_mod.TrackerModel, "replay", spy)
-    tr = BeliefTracker(robot, num_particles=16, kappa=None, move=ResampleMove(every=4, window=3))
-    _run(tr, [0, 1], _history(5, 17))
-    assert lengths == [3, 3, 3, 3], lengths  # moves after steps 3, 7, 11, 15
+    tr = BeliefTracker(robot, num_particles=16, kappa=None, move=ResampleMove(every=4, growth=2))
+    _run(tr, [0, 1], _history(5, 33))
+    assert lengths == [4, 8, 16, 32], lengths  # m_0 = 4, m_{k+1} = m_k + max(4, m_k)
+    assert tr.move.move_steps(33) == [3, 7, 15, 31]
     lengths.clear()
-    tr = BeliefTracker(robot, num_particles=16, kappa=None, move=ResampleMove(every=4, window=4))
-    _run(tr, [0, 1], _history(5, 9))
-    assert lengths == [4, 4]
-    assert tr.filter._anchor is not None and tr.filter._anchor_t == 8  # anchors at 4, 8
-    lengths.clear()
-    tr = BeliefTracker(robot, num_particles=16, kappa=None, move=ResampleMove(every=3, window=None))
+    tr = BeliefTracker(robot, num_particles=16, kappa=None, move=ResampleMove(every=3, growth=1))
     _run(tr, [0], _history(5, 9))
-    assert lengths == [3, 6, 9]  # exact: the whole history
+    assert lengths == [3, 6, 9]  # growth 1: every 3 steps
 
 
-def test_move_with_window_tracks_the_path_of_its_particles():
-    # after every move each particle's b_R must be the replay of its anchor belief, and
-    # its log_lik the replayed log-likelihood (the state stays consistent)
+@pytest.mark.parametrize("growth", [1.2, 1.5, 2.0, 3.0])
+def test_schedule_cost_per_step_is_bounded_in_T(growth):
+    # Σ_k m_k ≤ T · growth / (growth − 1) for every horizon T (m_{k+1} ≥ growth · m_k)
+    mv = ResampleMove(every=10, growth=growth, steps=2)
+    bound = 2 * growth / (growth - 1)
+    for horizon in range(1, 3000, 7):
+        assert mv.replayed_steps(horizon) <= bound * horizon
+        steps = mv.move_steps(horizon)
+        assert all(mv.is_move_step(t) for t in steps)
+        assert sum(mv.is_move_step(t) for t in range(horizon)) == len(steps)
+    assert ResampleMove(every=10, growth=1.0).replayed_steps(1000) > 40 * 1000  # unbounded
+
+
+def test_move_tracks_the_path_of_its_particles():
+    # after every move each particle's b_R must be the replay of its initial belief over
+    # the whole history, and its log_lik the replayed log-likelihood (consistent state)
     robot = _robot(_game(), 1.5)
-    tr = BeliefTracker(robot, num_particles=32, kappa=None, move=ResampleMove(every=3, window=2))
-    history = _history(8, 9)
+    tr = BeliefTracker(robot, num_particles=32, kappa=None, move=ResampleMove(every=3, growth=1.5))
+    history = _history(8, 14)
     gens = [torch.Generator().manual_seed(s) for s in (3, 4)]
     tr.reset(gens)
+    checked = 0
     for t, (s, a_r, a_h) in enumerate(history):
         tr.observe(torch.full((2,), s), torch.full((2,), a_r))
-        if (t + 1) % 3 == 0:
+        if tr.move.is_move_step(t):
             f = tr.filter
-            a = f._anchor_t
-            st, ar, ah = (torch.tensor([[h[k] for h in history[a:t + 1]]]).expand(2, -1)
+            st, ar, ah = (torch.tensor([[h[k] for h in history[:t + 1]]]).expand(2, -1)
                           for k in range(3))
             b, hl, ll = tr.model.replay(f.state["b_anchor"], st, ar, ah[:, :-1])
             torch.testing.assert_close(b, f.state["b_R"], rtol=0, atol=1e-12)
             torch.testing.assert_close(hl, f.state["human_log_lik"], rtol=0, atol=1e-12)
             torch.testing.assert_close(ll, f.state["log_lik"], rtol=0, atol=1e-10)
+            checked += 1
         tr.record_human_action(torch.full((2,), a_h))
+    assert checked == 4  # moves after steps 2, 5, 8, 13 (m = 3, 6, 9, 9 + ⌈0.5 · 9⌉ = 14)
 
 
 def test_move_determinism_and_batch_independence():
@@ -316,7 +327,7 @@ def test_move_determinism_and_batch_independence():
 
     def run(seeds):
         return _run(BeliefTracker(robot, num_particles=24, kappa=None,
-                                  move=ResampleMove(every=2, window=2)), seeds, history)
+                                  move=ResampleMove(every=2, growth=1.5)), seeds, history)
 
     batch = run([11, 12, 13])
     assert torch.equal(batch, run([11, 12, 13]))
@@ -356,12 +367,9 @@ def test_move_options_are_validated():
     robot = _robot(_game(), 1.0)
     with pytest.raises(ValueError, match="kappa"):
         BeliefTracker(robot, kappa=200.0, move=ResampleMove())
-    with pytest.raises(ValueError, match="window"):
-        ResampleMove(every=5, window=6)
+    with pytest.raises(ValueError, match="growth"):
+        ResampleMove(every=5, growth=0.9)
     with pytest.raises(ValueError, match="every"):
         ResampleMove(every=0)
     with pytest.raises(ValueError, match="scale"):
         ResampleMove(scale=-1.0)
-    tr = BeliefTracker(robot, num_particles=4, kappa=None, move=ResampleMove(every=2, window=2))
-    with pytest.raises(ValueError, match="atom"):
-        tr.reset([torch.Generator()], atoms=(torch.eye(3, dtype=F64), torch.ones(3) / 3))
