@@ -21,11 +21,11 @@ discrepancy and of b_R(θ̂)) and ``alignment.png`` (discrepancy curves ± s.e.)
 
 ``--cost`` instead times interaction steps on the model of ``make bench`` (ChefWorld
 10 × 6, one episode, N_b = 100, one thread): today's jitter tracker against resample-move
-trackers (``--moves EVERY:WINDOW,…``), in alternating blocks of 20 steps, and prints the
-*mean* time per step (a move makes every ``every``-th step dearer, so the median would
+trackers (``--moves EVERY:GROWTH,…``), in alternating blocks of 20 steps, and prints the
+*mean* time per step (a move makes the steps of its schedule dearer, so the median would
 hide it) and its ratio to the jitter tracker's.
 
-    python benchmarks/bench_alignment.py --cost [--moves 10:10,10:5,20:5] [--steps 400]
+    python benchmarks/bench_alignment.py --cost [--moves 10:2,10:3] [--steps 400]
 """
 
 from __future__ import annotations
@@ -66,11 +66,11 @@ def _mean_se(x: torch.Tensor) -> tuple[float, float]:
 def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps, move=None,
             ess_threshold=None, guess="random"):
     """One batch of episodes; returns (summary row, curves, per-seed final b_R(θ̂)).
-    ``move = (every, window)`` overrides the model file's move schedule."""
+    ``move = (every, growth)`` overrides the model file's move schedule."""
     tcfg = dataclasses.replace(cfg.tracker, rejuvenation=rejuvenation,
                                num_particles=particles, human_guess=guess)
     if move is not None:
-        tcfg = dataclasses.replace(tcfg, move_every=move[0], move_window=move[1])
+        tcfg = dataclasses.replace(tcfg, move_every=move[0], move_growth=move[1])
     if ess_threshold is not None:
         tcfg = dataclasses.replace(tcfg, ess_threshold=ess_threshold)
     cfg = dataclasses.replace(cfg, tracker=tcfg)
@@ -87,7 +87,7 @@ def run_one(cfg, game, *, beta, algo, rejuvenation, particles, seeds, steps, mov
     acc = agents.tracker.acceptance if agents.tracker is not None else torch.tensor(float("nan"))
     label = "oracle" if algo == "oracle" else rejuvenation
     if label == "move":
-        label += f" {tcfg.move_every}:{tcfg.move_window}"
+        label += f" {tcfg.move_every}:{tcfg.move_growth:g}"
     if algo != "oracle" and tcfg.ess_threshold < 1:
         label += f" ess<{tcfg.ess_threshold:g}"
     row = {
@@ -118,8 +118,7 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--oracle", action="store_true", help="also run the oracle human")
     p.add_argument("--move", default=None,
-                   help="EVERY:WINDOW[,…]: move schedules to run (default: the model file's; "
-                        "WINDOW 0 = the whole history)")
+                   help="EVERY:GROWTH[,…]: move schedules to run (default: the model file's)")
     p.add_argument("--ess-threshold", type=float, default=None,
                    help="resample only when ESS < threshold · N_b (default: the model file's)")
     p.add_argument("--human-guess", default="random", choices=("random", "default"),
@@ -129,7 +128,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="runs/alignment")
     p.add_argument("--smoke", action="store_true", help="2 seeds, 20 steps, β = 1")
     p.add_argument("--cost", action="store_true", help="time steps instead (see above)")
-    p.add_argument("--moves", default="10:10,10:5,20:5", help="--cost: EVERY:WINDOW,…")
+    p.add_argument("--moves", default="10:2,10:3", help="--cost: EVERY:GROWTH,…")
     p.add_argument("--replot", metavar="DIR", default=None,
                    help="only redraw DIR/alignment.png from DIR/curves.csv")
     args = p.parse_args(argv)
@@ -154,7 +153,8 @@ def main(argv=None) -> int:
             rows.append(row)
             all_curves.append((row, curves))
             print(json.dumps(row), flush=True)
-        schedules = ([tuple(int(x) for x in m.split(":")) for m in args.move.split(",")]
+        schedules = ([(int(m.split(":")[0]), float(m.split(":")[1]))
+                      for m in args.move.split(",")]
                      if args.move else [None])
         runs = [(rej, m) for rej in args.rejuvenation.split(",")
                 for m in (schedules if rej == "move" else [None])]
@@ -207,9 +207,9 @@ def cost(args) -> int:
     n = args.particles[0]
     variants = {"jitter (κ = 200)": dataclasses.replace(cfg.tracker, rejuvenation="jitter")}
     for spec in args.moves.split(","):
-        every, window = (int(x) for x in spec.split(":"))
-        variants[f"move every={every} window={window}"] = dataclasses.replace(
-            cfg.tracker, rejuvenation="move", move_every=every, move_window=window)
+        every, growth = spec.split(":")
+        variants[f"move every={every} growth={growth}"] = dataclasses.replace(
+            cfg.tracker, rejuvenation="move", move_every=int(every), move_growth=float(growth))
     runs = {}
     for name, tcfg in variants.items():
         ag = build_agents(dataclasses.replace(cfg, tracker=dataclasses.replace(

@@ -41,12 +41,21 @@ class DenseDepth1:
     """The depth-1 robot with the soft robot model inside (robot_model = "soft").
 
     Args:
-        transition: T ``[S, AH, AR, S']``; reward ``[S, AH, AR, θ]``; terminal ``[S]`` bool;
-        qstar: Q* ``[S, AH, AR, θ]``; gamma, beta (β_R), lam (λ_R).
+        next_state, next_prob: the successors s'_k and their probabilities
+            ``[S, AH, AR, K]`` (a dense T[s, a_H, a_R, s'] is ``transition=``);
+        reward ``[S, AH, AR, θ]``; terminal ``[S]`` bool; qstar Q* ``[S, AH, AR, θ]``;
+        gamma; beta (β_R); lam (λ_R).
     """
 
-    def __init__(self, *, transition, reward, terminal, qstar, gamma, beta, lam):
-        self.T = np.asarray(transition, dtype=float)
+    def __init__(self, *, reward, terminal, qstar, gamma, beta, lam, next_state=None,
+                 next_prob=None, transition=None):
+        if transition is not None:  # dense T: every s' as a successor
+            T = np.asarray(transition, dtype=float)
+            S = T.shape[-1]
+            next_state = np.broadcast_to(np.arange(S), T.shape)
+            next_prob = T
+        self.ns = np.asarray(next_state, dtype=int)
+        self.np = np.asarray(next_prob, dtype=float)
         self.R = np.asarray(reward, dtype=float)
         self.term = np.asarray(terminal, dtype=bool)
         q0 = np.where(self.term[:, None, None, None], 0.0, np.asarray(qstar, dtype=float))
@@ -62,30 +71,35 @@ class DenseDepth1:
             # b'(a_H, a_R) ∝ b ⊙ π⁰ (Eq. 6 at depth 0): [G, AH, AR, θ]
             bn = b[:, None, None, :] * self.pi0[s][None]
             bn = bn / bn.sum(-1, keepdims=True)
-            succ = np.nonzero(self.T[s].reshape(-1, self.T.shape[-1]).any(0))[0]
             future = np.zeros_like(bn)
-            for s2 in succ:
-                w = self.w0[s2]  # [A', θ]
-                util0 = np.einsum("gijt,at->gija", bn, w)
+            for k in range(self.ns.shape[-1]):
+                p_k = self.np[s, :, :, k]  # [AH, AR]
+                if not (p_k > 0).any():
+                    continue
+                w = self.w0[self.ns[s, :, :, k]]  # W⁰(s'_k, a', θ): [AH, AR, A', θ]
+                util0 = np.einsum("gijt,ijat->gija", bn, w)
                 p = _softmax(self.lam * util0, axis=-1)
-                v0 = np.einsum("gija,at->gijt", p, w)  # V⁰(s', b', θ) (Eq. 7)
-                future += self.T[s][None, :, :, s2, None] * v0
+                v0 = np.einsum("gija,ijat->gijt", p, w)  # V⁰(s', b', θ) (Eq. 7)
+                future += p_k[None, :, :, None] * v0
             q1 = self.R[s][None] + self.gamma * future  # Eq. 3
         pi1 = _softmax(self.beta * q1, axis=1)  # Eq. 1
         w1 = (pi1 * q1).sum(1)  # [G, AR, θ]
         util = np.einsum("gt,gat->ga", b, w1)  # Eq. 4's objective
         return _log_softmax(self.lam * util, axis=-1), pi1
 
-    def replay(self, b0: np.ndarray, history):
-        """Replay ``history`` = [(s, a_R, a_H)] from ``b0 [G, θ]``: per step t the belief
-        after weighing on a_R⁽ᵗ⁾, b⁽ᵗ⁾ ``[t, G, θ]``, and log Π_{τ ≤ t} π_R ``[t, G]``."""
+    def replay(self, b0: np.ndarray, history, keep=None):
+        """Replay ``history`` = [(s, a_R, a_H)] from ``b0 [G, θ]``: at the steps ``keep``
+        (default: all) the belief b⁽ᵗ⁾ at which a_R⁽ᵗ⁾ is weighed, ``[len(keep), G, θ]``, and
+        log Π_{τ ≤ t} π_R(a_R⁽ᵗ⁾ | s⁽ᵗ⁾, b⁽ᵗ⁾), ``[len(keep), G]``."""
+        keep = range(len(history)) if keep is None else keep
         b, ll = np.asarray(b0, dtype=float), np.zeros(len(b0))
         beliefs, loglik = [], []
-        for s, a_r, a_h in history:
+        for t, (s, a_r, a_h) in enumerate(history[:max(keep) + 1]):
             log_pr, pi1 = self.step(int(s), b)
             ll = ll + log_pr[:, int(a_r)]
-            beliefs.append(b)
-            loglik.append(ll)
+            if t in keep:
+                beliefs.append(b)
+                loglik.append(ll)
             b = b * pi1[:, int(a_h), int(a_r), :]  # Eq. 6
             b = b / b.sum(-1, keepdims=True)
         return np.stack(beliefs), np.stack(loglik)
@@ -96,12 +110,12 @@ def posterior_mean_path(model: DenseDepth1, b0: np.ndarray, log_w0: np.ndarray, 
     """E[b_R⁽ᵗ⁾ | a_R⁽⁰:ᵗ⁾] at the given steps from weighted points b0 ``[G, θ]`` with
     log-weights ``log_w0 [G]`` (a quadrature of the prior or importance weights), and the
     effective number of points per step. Returns ``([len(steps), θ], [len(steps)])``."""
-    beliefs, loglik = model.replay(b0, history[:max(steps) + 1])
+    beliefs, loglik = model.replay(b0, history, keep=list(steps))
     means, ess = [], []
-    for t in steps:
-        lw = log_w0 + loglik[t]
+    for i in range(len(steps)):
+        lw = log_w0 + loglik[i]
         w = np.exp(lw - lw.max())
         w = w / w.sum()
-        means.append(w @ beliefs[t])
+        means.append(w @ beliefs[i])
         ess.append(1.0 / (w * w).sum())
     return np.array(means), np.array(ess)
