@@ -24,7 +24,7 @@ A model file has the sections below; every key is optional except ``game.env``::
     kappa = 200.0                            # jitter κ (rejuvenation = "jitter"); 0: none
     jitter_floor = 1e-3
     move_every = 10                          # the first move after step 10, spacing ≥ 10
-    move_growth = 2.0                        # spacing grows ×2 (moves after 10, 20, 40, …)
+    move_growth = 3.0                        # spacing grows ×3 (moves after 10, 30, 90, …)
     move_steps = 1                           # MH iterations per move
     move_scale = 1.0                         # random-walk step / (2.38 / √(Θ − 1))
     ess_threshold = 1.0                      # resample when ESS < threshold · N_b
@@ -103,7 +103,7 @@ class TrackerConfig:
     kappa: float = 200.0
     jitter_floor: float = 1e-3
     move_every: int = 10
-    move_growth: float = 2.0
+    move_growth: float = 3.0
     move_steps: int = 1
     move_scale: float = 1.0
     ess_threshold: float = 1.0

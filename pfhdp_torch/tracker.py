@@ -248,11 +248,11 @@ class ResampleMove:
     and a move after step t replays t + 1 steps (``steps`` times). Since m_{k+1} ≥
     growth · m_k, the replays of the moves up to step T add up to at most
     steps · T · growth / (growth − 1) particle-set evaluations: a bounded number per step
-    (≤ 2 · steps at growth 2), whatever T. The spacing grows like the posterior's
-    concentration: for a static quantity with n observations the posterior's width
-    shrinks like n^{-1/2}, so after a move at m_k the resampled cloud keeps a fixed share
-    of distinct particles until about growth · m_k. ``growth = 1`` moves every ``every``
-    steps (a cost that grows with t).
+    (≤ 1.5 · steps at the default growth 3: moves after steps 10, 30, 90, 270, …), whatever
+    T. The spacing grows like the posterior's concentration: for a static quantity with n
+    observations the posterior's width shrinks like n^{-1/2}, so after a move at m_k the
+    resampled cloud keeps a fixed share of distinct particles until about growth · m_k.
+    ``growth = 1`` moves every ``every`` steps (a cost that grows with t).
 
     Args:
         every: the first move follows step ``every − 1``; the least spacing of moves.
@@ -262,7 +262,7 @@ class ResampleMove:
         floor: added to the diagonal of the clouds' covariances (in y units²).
     """
 
-    def __init__(self, *, every: int = 10, growth: float = 2.0, steps: int = 1,
+    def __init__(self, *, every: int = 10, growth: float = 3.0, steps: int = 1,
                  scale: float = 1.0, floor: float = 1e-4):
         for name, v in (("every", every), ("steps", steps)):
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):

@@ -23,7 +23,7 @@ def test_default_is_the_exact_resample_move_on_a_geometric_schedule():
     cfg = _cfg()
     tr = build_agents(cfg).tracker
     assert tr.model.kappa is None and isinstance(tr.move, ResampleMove)
-    assert (tr.move.every, tr.move.growth, tr.move.steps) == (10, 2.0, 1)
+    assert (tr.move.every, tr.move.growth, tr.move.steps) == (10, 3.0, 1)
     assert tr.ess_threshold == 1.0 and tr.human_guess == "given"
 
 
@@ -40,7 +40,7 @@ def test_jitter_none_and_exact_move_from_the_file():
     assert tr.ess_threshold == 0.5
     # move_window = 0 (the whole history) is what every move replays: still accepted
     tr = build_agents(_cfg(move_every=4, move_window=0)).tracker
-    assert (tr.move.every, tr.move.growth) == (4, 2.0)
+    assert (tr.move.every, tr.move.growth) == (4, 3.0)
 
 
 @pytest.mark.parametrize("tracker, match", [
@@ -60,7 +60,7 @@ def test_bad_tracker_keys_name_the_key(tracker, match):
 
 
 def test_round_trip_keeps_the_tracker_keys(tmp_path):
-    cfg = _cfg(rejuvenation="jitter", move_growth=3.0, human_guess="random", ess_threshold=0.7)
+    cfg = _cfg(rejuvenation="jitter", move_growth=1.5, human_guess="random", ess_threshold=0.7)
     p = tmp_path / "m.toml"
     p.write_text(cfg.to_toml())
     assert load_model(p).tracker == cfg.tracker

@@ -14,7 +14,11 @@ The histories come from the library's own robot: it acts by Eq. 4 on its own bel
 updates it (Eq. 6) on the actions of the Boltzmann human it models (θ̂ = θ₀).
 
 The windowed move this replaced (a Gaussian summary of the evidence before a 10-step
-window) fails the |Θ| = 2 test: z = 3.5 at t = 20 and 10.1 at t = 50 (measured).
+window) fails both tracker tests (measured z = 4.2 and 4.5 at t = 20). Breaking the move
+on purpose: without its accept/reject step or its prior term both fail (z ≥ 13); a
+replay that drops the likelihood of the first 10 steps fails the |Θ| = 2 test (z = 3.4),
+one with the human's actions shifted by a step the |Θ| = 3 test (z = 12.6); dropping only
+the first step's likelihood goes unseen.
 The full table on ChefWorld 4 × 3 is the ``slow`` test below and
 ``benchmarks/bench_move_exact.py``.
 """
@@ -122,8 +126,9 @@ def test_dense_reference_matches_the_naive_recursion():
 
 def test_eq11_move_is_unbiased_against_the_exact_grid_posterior_two_thetas():
     """|Θ| = 2, flat prior, 4000-point midpoint grid; the default move (every 10, growth
-    2: moves after steps 10, 20, 40), N_b = 300, 24 replicas, t = 20 and 50. Measured
-    z = 0.8 and 1.0; bound 3 for each of 2 checkpoints × 2 θ (deterministic seeds)."""
+    3: moves after steps 10 and 30), N_b = 300, 24 replicas, t = 20 and 50. Bound 3 for
+    each of 2 checkpoints × 2 θ (deterministic seeds); measured z = 0.56 and 0.47 (the
+    windowed move: 4.2 at t = 20)."""
     arrays, robot, dense, _ = _case(2)
     history = _robot_history(arrays, robot, STEPS)
     grid = 4000
@@ -142,7 +147,8 @@ def test_eq11_move_is_unbiased_against_the_exact_grid_posterior_two_thetas():
 
 def test_eq11_move_is_unbiased_against_importance_sampling_three_thetas():
     """|Θ| = 3, flat prior, 60 000 prior draws weighted by the exact likelihood (n_eff
-    stated below); N_b = 300, 24 replicas, t = 20 and 40. Measured z ≤ 1.9."""
+    18 700 and 14 600); N_b = 300, 24 replicas, t = 20 and 40. Measured z ≤ 2.07 (the
+    windowed move: 4.5 at t = 20)."""
     arrays, robot, dense, _ = _case(3)
     history = _robot_history(arrays, robot, 40)
     b0 = np.random.default_rng(3).dirichlet(np.ones(3), size=60_000)
