@@ -17,13 +17,18 @@ independent replicas on the same history; bias = ‖mean over replicas − exact
 z-score the largest |mean − exact| / s.e. over θ (s.e. over replicas). Prints one row per
 (|Θ|, N_b, rejuvenation, t)::
 
-    python benchmarks/bench_move_exact.py                 # the table of docs/model.md §2.5
+    python benchmarks/bench_move_exact.py --rejuvenation move,none \
+        --out benchmarks/results_move_exact.jsonl         # the table of docs/model.md §2.5
     python benchmarks/bench_move_exact.py --smoke         # a quick run
+
+``--out`` writes the rows as JSON lines, the stored result that
+``python -m pfhdp_torch.experiments.tables`` renders into docs/model.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -164,6 +169,7 @@ def main(argv=None) -> int:
     p.add_argument("--grid", type=int, default=20_000)
     p.add_argument("--draws", type=int, default=100_000)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=None, help="also write the rows as JSON lines here")
     p.add_argument("--smoke", action="store_true", help="|Θ| = 2, N_b = 100, 4 replicas, t = 20")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -172,6 +178,7 @@ def main(argv=None) -> int:
         args.checkpoints, args.grid = "20", 2000
     checkpoints = [int(x) for x in args.checkpoints.split(",")]
     T = max(checkpoints)
+    records = []
     print("| |Θ| | N_b | tracker | t | exact n_eff | bias | z | s.e. | s |")
     print("|---|---|---|---|---|---|---|---|---|")
     for thetas in (int(x) for x in args.thetas.split(",")):
@@ -188,6 +195,11 @@ def main(argv=None) -> int:
                                                checkpoints, ess):
                     print(f"| {thetas} | {n} | {rej} | {t} | {e:.0f} | {bias:.4f} | {z:.1f} "
                           f"| {se:.4f} | {secs:.0f} |", flush=True)
+                    records.append({"model": args.model, "thetas": thetas, "particles": n,
+                                    "tracker": rej, "replicas": args.replicas, "t": t,
+                                    "n_eff": float(e), "bias": bias, "z": z, "se": se})
+    if args.out:
+        Path(args.out).write_text("".join(json.dumps(r) + "\n" for r in records))
     return 0
 
 

@@ -112,8 +112,9 @@ def _z(m: float, se: float) -> float:
 
 def compare(a: torch.Tensor, b: torch.Tensor, *, at_least: bool = False) -> Comparison:
     """The claim "a > b" (or "a ≥ b") from per-seed values ``a, b [seed]``: paired by
-    position when both have the same seeds (the per-seed differences' mean and s.e.), else
-    as independent samples (s.e. = √(s.e.ₐ² + s.e.ᵦ²))."""
+    position when both have as many seeds (the units of a figure run the same seeds; the
+    per-seed differences' mean and s.e.), else as independent samples
+    (s.e. = √(s.e.ₐ² + s.e.ᵦ²))."""
     a, b = a.to(torch.float64), b.to(torch.float64)
     if a.shape == b.shape:
         m, se = (float(v) for v in mean_se(a - b))
@@ -374,6 +375,7 @@ def write_claims(out: str | Path, claims: list[Claim]) -> None:
              "| Verdict |", "|---|---|---|---|---|---|"]
     for i, c in enumerate(claims, 1):
         lines.append(f"| {i} | {c.figure} | {c.paper} | {c.measured} | {c.rule} | {c.verdict} |")
+    lines += ["", f"Verdict rule: {VERDICT_RULE}."]
     md = ("\n".join(lines) + "\n").encode()
     js = json_bytes([asdict(c) for c in claims])
     write_outputs(out, {"claims.md": lambda p: p.write_bytes(md),
