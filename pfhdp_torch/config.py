@@ -16,7 +16,8 @@ A model file has the sections below; every key is optional except ``game.env``::
     [robot]
     beta_r = 1.0                             # β_R (defaults to human.beta)
     depth = 1                                # defaults to human.depth
-    soft_rationality = 20.0                  # λ_R of the soft robot, Eq. 11
+    soft_rationality = 137.0                 # λ_R of the soft robot, Eq. 11 (absent: on the
+                                             # game's scale, robot.soft_rationality_for)
     human_model = "boltzmann"                # or "rational"
     [tracker]
     num_particles = 100                      # N_b
@@ -48,7 +49,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import tomllib
@@ -58,7 +59,8 @@ from ._numerics import MAX_RATIONALITY
 from .devices import resolve_device
 from .errors import GameValidationError, ModelFileError
 from .game import CIRLGame
-from .planning.belief_q import DEFAULT_ROBOT_MODEL, ROBOT_MODELS
+from .planning.belief_q import DEFAULT_ROBOT_MODEL, ROBOT_MODELS, BeliefSpacePlanner
+from .robot import REFERENCE_SOFT_RATIONALITY, soft_rationality_for
 
 __all__ = [
     "HumanConfig",
@@ -85,7 +87,7 @@ class HumanConfig:
 class RobotConfig:
     beta_r: float | None = None
     depth: int | None = None
-    soft_rationality: float = 20.0
+    soft_rationality: float | None = None  # None: on the game's scale (ModelConfig.on_game_scale)
     human_model: str = "boltzmann"
 
 
@@ -198,9 +200,26 @@ class ModelConfig:
     def planner_options(self) -> dict:
         """The human's model of the robot inside her planning, as keyword arguments of
         :class:`~pfhdp_torch.planning.BeliefSpacePlanner` (docs/model.md §2.3): the
-        ``[human] robot_model`` reading with the tracker's λ_R (``[robot] soft_rationality``)."""
+        ``[human] robot_model`` reading with the tracker's λ_R (``[robot] soft_rationality``;
+        a file without it needs :meth:`on_game_scale` first)."""
+        if self.robot.soft_rationality is None:
+            raise ModelFileError(f"{self.path or self.name}: [robot] soft_rationality is set "
+                                 "on the game's scale: call on_game_scale(game) first")
         return {"robot_model": self.human.robot_model,
                 "soft_rationality": self.robot.soft_rationality}
+
+    def on_game_scale(self, game: CIRLGame, *, beta_r: float | None = None,
+                      qstar: torch.Tensor | None = None) -> ModelConfig:
+        """This configuration with λ_R set: the file's ``[robot] soft_rationality``, or when
+        the file leaves it out the game's own (:func:`~pfhdp_torch.robot.soft_rationality_for`
+        at the robot's depth, the human's reading and β_R = ``beta_r`` or the file's)."""
+        if self.robot.soft_rationality is not None:
+            return self
+        planner = BeliefSpacePlanner(game, depth=self.robot_depth, qstar=qstar,
+                                     robot_model=self.human.robot_model,
+                                     soft_rationality=REFERENCE_SOFT_RATIONALITY)
+        lam = soft_rationality_for(planner, beta_r=self.robot_beta if beta_r is None else beta_r)
+        return replace(self, robot=replace(self.robot, soft_rationality=lam))
 
 
 def _toml_value(v) -> str:
@@ -402,7 +421,7 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
                             allow_none=True)
     r.soft_rationality = _check_number(f"{where}: [robot]", "soft_rationality",
                                        r.soft_rationality, kind=float, minimum=0, strict=True,
-                                       maximum=MAX_RATIONALITY)
+                                       maximum=MAX_RATIONALITY, allow_none=True)
     if r.human_model not in ("boltzmann", "rational"):
         raise ModelFileError(
             f"{where}: [robot] human_model must be 'boltzmann' or 'rational', got {r.human_model!r}"

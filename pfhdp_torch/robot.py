@@ -24,10 +24,11 @@ import math
 import torch
 from torch import nn
 
-from ._numerics import constant_exp, tie_tolerance
+from ._numerics import MAX_RATIONALITY, constant_exp, tie_tolerance
 from .planning import ActionPlan, BeliefQ, BeliefSpacePlanner, bayes_update, first_argmax
 
-__all__ = ["BayesianRobot", "gather_action_r"]
+__all__ = ["REFERENCE_SOFT_RATIONALITY", "SOFT_BEST_PROBABILITY", "BayesianRobot",
+           "gather_action_r", "soft_rationality_for"]
 
 _HUMAN_MODELS = ("boltzmann", "rational")
 
@@ -211,3 +212,61 @@ def _rational_log_pi(q: torch.Tensor) -> torch.Tensor:
     m = q.amax(-3, keepdim=True)
     opt = q >= m - tie_tolerance(m)
     return torch.where(opt, -opt.sum(-3, keepdim=True).to(q.dtype).log(), -torch.inf)
+
+
+# ------------------------------------------------------------ λ_R on the game's scale
+#: the median probability the default soft robot gives its own best action
+SOFT_BEST_PROBABILITY = 0.9
+
+#: the λ_R of the planner whose utilities set the default λ_R (the earlier fixed default)
+REFERENCE_SOFT_RATIONALITY = 20.0
+
+
+def soft_rationality_for(planner: BeliefSpacePlanner, *, beta_r: float = 1.0,
+                         target: float = SOFT_BEST_PROBABILITY) -> float:
+    """The default λ_R of a game, on its utility scale: the smallest λ for which the soft
+    robot gives its own best action probability ≥ ``target`` at the median state,
+
+        median_s softmax_a(λ · utilᵈ(s, b₀, a))[a*(s)] ≥ target,
+
+    over the non-terminal states s where the robot has one best action a*(s) (ties within
+    round-off leave a state out: there the acting robot breaks the tie by index, which no
+    softmax represents), at the prior belief b₀, with the utilities of the planner's depth
+    and reading (its soft model of the robot at λ = 20). The probability is increasing in
+    λ at every state, so λ is found by bisection in log λ. It is a temperature in units of
+    the game's utility gaps: two actions a gap Δ apart get 0.9 and 0.1 at λ = ln 9 / Δ.
+    Cached on the game per (depth, reading, β_R, target).
+
+    Args:
+        planner: the human's model of the robot (game, depth, robot_model).
+        beta_r: β_R of Eq. 1 inside the utilities.
+    Returns:
+        λ_R in [10⁻³, MAX_RATIONALITY]; 20 when no state has one best action.
+    """
+    game = planner.game
+    key = (planner.depth, planner.robot_model, float(beta_r), float(target))
+    cache = game.__dict__.setdefault("_soft_rationality_cache", {})
+    if key in cache:
+        return cache[key]
+    live = torch.ones(game.num_states, dtype=torch.bool, device=game.device)
+    if game.terminal is not None:
+        live &= ~game.terminal.to(torch.bool)
+    states = torch.arange(game.num_states, device=game.device)[live]
+    ref = planner.with_robot_model(None, REFERENCE_SOFT_RATIONALITY)
+    util = ref.evaluate(states, game.prior.expand(len(states), -1), beta_r).util  # [S, AR]
+    m = util.amax(-1, keepdim=True)
+    one_best = (util >= m - tie_tolerance(m)).sum(-1) == 1
+    util = util[one_best].double()
+    lam = REFERENCE_SOFT_RATIONALITY
+    if util.shape[0] > 0:
+        def median_p(x: float) -> float:
+            return float(torch.softmax(x * util, -1).amax(-1).median())
+
+        lo, hi = 1e-3, MAX_RATIONALITY
+        if median_p(hi) >= target:
+            for _ in range(60):  # bisection in log λ, to a relative 10⁻⁶
+                mid = math.sqrt(lo * hi)
+                lo, hi = (lo, mid) if median_p(mid) >= target else (mid, hi)
+        lam = hi
+    cache[key] = float(lam)
+    return float(lam)

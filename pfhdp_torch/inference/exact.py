@@ -452,7 +452,7 @@ def build_exact_model(traces: TraceSet, cfg, *, theta_known: bool = False,
     if depth > 0:
         common_setting(used, "human", "robot_model")
         planners = {k: BeliefSpacePlanner(g, depth=depth, qstar=value_iteration(g),
-                                          **configs[k].planner_options)
+                                          **configs[k].on_game_scale(g).planner_options)
                     for k, g in traces.games.items()}
     beta_r = torch.tensor([t.robot.get("beta_r", configs[k].robot_beta)
                            for t, k in zip(traces, traces.game_keys)],

@@ -271,6 +271,7 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
                                  prior_scale=prior_scale, num_particles=num_particles,
                                  tracker=tracker, seed=seed)
     game = traces.game
+    cfg = cfg.on_game_scale(game, qstar=qstar)  # λ_R on the game's scale unless the file's
     depth_h = cfg.human.depth
     depth_r = _uniform(traces, "robot", "depth", cfg.robot_depth)
     lam = _uniform(traces, "robot", "soft_rationality", cfg.robot.soft_rationality)
