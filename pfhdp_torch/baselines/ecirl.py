@@ -145,6 +145,7 @@ def build_malik_baseline(cfg: ModelConfig, game: CIRLGame, beta: float | None, *
     beta_h = cfg.human.beta if beta is None else beta
     beta_r = cfg.robot_beta if (beta is None or cfg.robot.beta_r is not None) else beta
     qstar = value_iteration(game) if qstar is None else qstar
+    cfg = cfg.on_game_scale(game, beta_r=beta_r, qstar=qstar)  # λ_R unless the file's
     plan_h = BeliefSpacePlanner(game, depth=cfg.human.depth, qstar=qstar, **cfg.planner_options)
     plan_r = BeliefSpacePlanner(game, depth=0, qstar=qstar)
     human = BoltzmannHuman(plan_h, beta=beta_h)

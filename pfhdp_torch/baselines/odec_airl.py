@@ -247,6 +247,7 @@ def build_odec_airl(cfg: ModelConfig, game: CIRLGame, beta: float | None = None,
     beta_h = cfg.human.beta if beta is None else beta
     beta_r = cfg.robot_beta if (beta is None or cfg.robot.beta_r is not None) else beta
     qstar = value_iteration(game) if qstar is None else qstar
+    cfg = cfg.on_game_scale(game, beta_r=beta_r, qstar=qstar)  # λ_R unless the file's
     planner = BeliefSpacePlanner(game, depth=0, qstar=qstar)
     human = OwnValueHuman(planner, beta=beta_h)
     context = NoEstimate(game)
