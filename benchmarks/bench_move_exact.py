@@ -195,7 +195,8 @@ def main(argv=None) -> int:
                                                checkpoints, ess):
                     print(f"| {thetas} | {n} | {rej} | {t} | {e:.0f} | {bias:.4f} | {z:.1f} "
                           f"| {se:.4f} | {secs:.0f} |", flush=True)
-                    records.append({"model": args.model, "thetas": thetas, "particles": n,
+                    records.append({"model": args.model, "thetas": thetas,
+                                    "lam": robot.soft_rationality, "particles": n,
                                     "tracker": rej, "replicas": args.replicas, "t": t,
                                     "n_eff": float(e), "bias": bias, "z": z, "se": se})
     if args.out:

@@ -45,11 +45,12 @@ def _move_exact_table(path: Path) -> str:
     ``benchmarks/bench_move_exact.py --out``."""
     rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines()
             if line.strip()]
-    lines = ["| \\|Θ\\| | N_b | tracker | t | exact n_eff | bias ‖mean − exact‖₂ | z (max over θ) "
-             "| s.e. (max over θ) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| \\|Θ\\| | λ_R | N_b | tracker | t | exact n_eff | bias ‖mean − exact‖₂ "
+             "| z (max over θ) | s.e. (max over θ) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['thetas']} | {r['particles']} | {r['tracker']} | {r['t']} | "
-                     f"{r['n_eff']:.0f} | {r['bias']:.4f} | {r['z']:.1f} | {r['se']:.4f} |")
+        lines.append(f"| {r['thetas']} | {r['lam']:.4g} | {r['particles']} | {r['tracker']} | "
+                     f"{r['t']} | {r['n_eff']:.0f} | {r['bias']:.4f} | {r['z']:.1f} "
+                     f"| {r['se']:.4f} |")
     return "\n".join(lines) + "\n"
 
 
