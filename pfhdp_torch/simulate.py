@@ -99,8 +99,9 @@ def build_agents(cfg: ModelConfig, *, algo: str = "pfhdp", beta: float | None = 
         game = game.to(resolve_device(device, where="build_agents(device=…)"))
     # λ_R on the game's scale unless the file sets it, with the β_R the robot will use
     beta_r = cfg.robot_beta if (beta is None or cfg.robot.beta_r is not None) else beta
-    cfg = cfg.on_game_scale(game, beta_r=beta_r)
     try:
+        if cfg.robot.soft_rationality is None:
+            cfg = cfg.on_game_scale(game, beta_r=beta_r, qstar=value_iteration(game))
         return ALGOS[algo](cfg, game, beta)
     except PlanningError as exc:
         raise PlanningError(f"{cfg.path or cfg.name}: {exc}") from exc

@@ -241,6 +241,10 @@ def rational_chef():
     # a β = 10⁶ human at depth 1: every action optimal (ChefWorld 4 × 3)
     # (the robot's model of her keeps β_R = 1: trace files cap a recorded β_R below 10⁶)
     cfg = load_model("chefworld-4x3")
+    # λ_R = 20 (not the game's 137): there her depth-1 π_H hardly depends on her estimate
+    # b_H, so the fit's own tracker finds every one of her actions optimal too; at 137 7 %
+    # of them are not optimal at the fit's estimate (measured), and the flag is not raised
+    cfg.robot.soft_rationality = 20.0
     game = cfg.build_game()
     sim = copy.deepcopy(cfg)
     sim.robot.beta_r = 1.0
