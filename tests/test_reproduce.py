@@ -72,9 +72,9 @@ def test_smoke_reproduction_writes_every_figure(smoke):
     assert len(runs["2b"].reused) == len(runs["2a"].computed) == 6
     assert runs["4b"].computed == [] and len(runs["4b"].reused) == 4
     claims = (out / "claims.md").read_text().splitlines()
-    assert len(claims) == 2 + 9
+    assert len(claims) == 2 + 9 + 2 and claims[-1].startswith("Verdict rule: ")
     verdicts = {c["id"]: c["verdict"] for c in json.loads((out / "claims.json").read_text())}
-    assert set(verdicts.values()) <= {"agree", "disagree", "not run"}
+    assert set(verdicts.values()) <= {"agree", "disagree", "inconclusive", "not run"}
     assert verdicts["2b-pfhdp-large"] == "not run"  # smoke sizes lack the large scales
 
 
