@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_every_generated_block_equals_its_stored_result():
     docs = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
     names = [name for d in docs for name, _ in find_blocks(d.read_text(encoding="utf-8"))]
-    assert set(names) <= set(TABLES) and "move-exact" in names, names
+    assert set(names) == set(TABLES), names  # every table is shown somewhere
     assert regenerate(ROOT, check=True) == []
 
 
