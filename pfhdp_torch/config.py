@@ -16,15 +16,16 @@ A model file has the sections below; every key is optional except ``game.env``::
     [robot]
     beta_r = 1.0                             # β_R (defaults to human.beta)
     depth = 1                                # defaults to human.depth
-    soft_rationality = 20.0                  # λ_R of the soft robot, Eq. 11
+    soft_rationality = 137.0                 # λ_R of the soft robot, Eq. 11 (absent: on the
+                                             # game's scale, robot.soft_rationality_for)
     human_model = "boltzmann"                # or "rational"
     [tracker]
     num_particles = 100                      # N_b
     rejuvenation = "move"                    # "move" (resample-move), "jitter" or "none"
     kappa = 200.0                            # jitter κ (rejuvenation = "jitter"); 0: none
     jitter_floor = 1e-3
-    move_every = 10                          # a move after every 10th step
-    move_window = 10                         # replay ≤ 10 steps; 0: the whole history
+    move_every = 10                          # the first move after step 10, spacing ≥ 10
+    move_growth = 3.0                        # spacing grows ×3 (moves after 10, 30, 90, …)
     move_steps = 1                           # MH iterations per move
     move_scale = 1.0                         # random-walk step / (2.38 / √(Θ − 1))
     ess_threshold = 1.0                      # resample when ESS < threshold · N_b
@@ -48,7 +49,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import tomllib
@@ -59,7 +60,8 @@ from ._numerics import MAX_RATIONALITY
 from .devices import resolve_device
 from .errors import GameValidationError, ModelFileError
 from .game import CIRLGame
-from .planning.belief_q import DEFAULT_ROBOT_MODEL, ROBOT_MODELS
+from .planning.belief_q import DEFAULT_ROBOT_MODEL, ROBOT_MODELS, BeliefSpacePlanner
+from .robot import REFERENCE_SOFT_RATIONALITY, soft_rationality_for
 
 __all__ = [
     "HumanConfig",
@@ -88,7 +90,7 @@ class HumanConfig:
 class RobotConfig:
     beta_r: float | None = None
     depth: int | None = None
-    soft_rationality: float = 20.0
+    soft_rationality: float | None = None  # None: on the game's scale (ModelConfig.on_game_scale)
     human_model: str = "boltzmann"
 
 
@@ -106,7 +108,7 @@ class TrackerConfig:
     kappa: float = 200.0
     jitter_floor: float = 1e-3
     move_every: int = 10
-    move_window: int = 10
+    move_growth: float = 3.0
     move_steps: int = 1
     move_scale: float = 1.0
     ess_threshold: float = 1.0
@@ -120,7 +122,7 @@ class TrackerConfig:
 
         move, kappa = None, None
         if self.rejuvenation == "move":
-            move = ResampleMove(every=self.move_every, window=self.move_window or None,
+            move = ResampleMove(every=self.move_every, growth=self.move_growth,
                                 steps=self.move_steps, scale=self.move_scale)
         elif self.rejuvenation == "jitter":
             kappa = self.kappa or None
@@ -201,9 +203,26 @@ class ModelConfig:
     def planner_options(self) -> dict:
         """The human's model of the robot inside her planning, as keyword arguments of
         :class:`~pfhdp_torch.planning.BeliefSpacePlanner` (docs/model.md §2.3): the
-        ``[human] robot_model`` reading with the tracker's λ_R (``[robot] soft_rationality``)."""
+        ``[human] robot_model`` reading with the tracker's λ_R (``[robot] soft_rationality``;
+        a file without it needs :meth:`on_game_scale` first)."""
+        if self.robot.soft_rationality is None:
+            raise ModelFileError(f"{self.path or self.name}: [robot] soft_rationality is set "
+                                 "on the game's scale: call on_game_scale(game) first")
         return {"robot_model": self.human.robot_model,
                 "soft_rationality": self.robot.soft_rationality}
+
+    def on_game_scale(self, game: CIRLGame, *, beta_r: float | None = None,
+                      qstar: torch.Tensor | None = None) -> ModelConfig:
+        """This configuration with λ_R set: the file's ``[robot] soft_rationality``, or when
+        the file leaves it out the game's own (:func:`~pfhdp_torch.robot.soft_rationality_for`
+        at the robot's depth, the human's reading and β_R = ``beta_r`` or the file's)."""
+        if self.robot.soft_rationality is not None:
+            return self
+        planner = BeliefSpacePlanner(game, depth=self.robot_depth, qstar=qstar,
+                                     robot_model=self.human.robot_model,
+                                     soft_rationality=REFERENCE_SOFT_RATIONALITY)
+        lam = soft_rationality_for(planner, beta_r=self.robot_beta if beta_r is None else beta_r)
+        return replace(self, robot=replace(self.robot, soft_rationality=lam))
 
 
 def _toml_value(v) -> str:
@@ -379,6 +398,8 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
         if not isinstance(raw, dict):
             raise ModelFileError(f"{where}: [{sec}] must be a table")
         names = {f.name for f in fields(cls)}
+        if sec == "tracker" and "move_window" in raw:
+            raw = _drop_move_window(where, raw)
         for key in raw:
             if key not in names:
                 raise ModelFileError(
@@ -398,7 +419,7 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
                             allow_none=True)
     r.soft_rationality = _check_number(f"{where}: [robot]", "soft_rationality",
                                        r.soft_rationality, kind=float, minimum=0, strict=True,
-                                       maximum=MAX_RATIONALITY)
+                                       maximum=MAX_RATIONALITY, allow_none=True)
     if r.human_model not in ("boltzmann", "rational"):
         raise ModelFileError(
             f"{where}: [robot] human_model must be 'boltzmann' or 'rational', got {r.human_model!r}"
@@ -418,6 +439,18 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
     return ModelConfig(name=nm, game=dict(game), path=path, **sections)
 
 
+def _drop_move_window(where, raw: dict) -> dict:
+    """``[tracker] move_window``: 0 (the whole history) is what every move now replays, so
+    it is dropped; a window W ≥ 1 (the removed windowed move, whose Gaussian summary of the
+    evidence before the window biased the tracker) is refused."""
+    if raw["move_window"] != 0:
+        raise ModelFileError(
+            f"{where}: [tracker] move_window = {raw['move_window']!r} is no longer supported "
+            "(the windowed move was biased): every move replays the whole history; set "
+            "move_growth for the spacing of the moves, or move_window = 0")
+    return {k: v for k, v in raw.items() if k != "move_window"}
+
+
 def _check_tracker(where: str, t: TrackerConfig) -> None:
     """Validate the rejuvenation, move, ESS and initial-guess keys of ``[tracker]``."""
     for key, allowed in (("rejuvenation", ("move", "jitter", "none")),
@@ -426,10 +459,7 @@ def _check_tracker(where: str, t: TrackerConfig) -> None:
             raise ModelFileError(f"{where}: {key} must be one of {list(allowed)}, "
                                  f"got {getattr(t, key)!r}")
     t.move_every = _check_number(where, "move_every", t.move_every, kind=int, minimum=1)
-    t.move_window = _check_number(where, "move_window", t.move_window, kind=int, minimum=0)
-    if t.move_window > t.move_every:
-        raise ModelFileError(f"{where}: move_window must be ≤ move_every = {t.move_every} "
-                             f"(or 0 for the whole history), got {t.move_window}")
+    t.move_growth = _check_number(where, "move_growth", t.move_growth, kind=float, minimum=1)
     t.move_steps = _check_number(where, "move_steps", t.move_steps, kind=int, minimum=1)
     t.move_scale = _check_number(where, "move_scale", t.move_scale, kind=float, minimum=0,
                                  strict=True)
