@@ -114,7 +114,7 @@ def _simulate(args) -> int:
     from .config import load_model
     from .outputs import check_output_dir, check_output_file, refuse_clobber, write_json
     from .plotting import plot_curves
-    from .resources import check_limits, estimate_interaction, tracker_factor
+    from .resources import check_game, check_limits, estimate_interaction, tracker_factor
     from .simulate import (
         build_agents,
         metrics_rows,
@@ -143,6 +143,8 @@ def _simulate(args) -> int:
                          f"seeds up to {last}, above the largest seed 2**63 - 1")
     # a range until the guard has passed (a list of 10¹¹ seeds is itself out of memory)
     seeds = range(args.seed_start, args.seed_start + args.seeds)
+    # building the game and its value iteration are counted before the game is built
+    check_game(cfg, force=args.force, where=f"pfhdp simulate {cfg.name}")
     game = cfg.build_game(device=args.device)
     tracked = args.algo in ("pfhdp", "pfhdp-d0")
     depth_h = 0 if args.algo == "pfhdp-d0" else cfg.human.depth

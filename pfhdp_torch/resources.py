@@ -14,6 +14,14 @@ GridWorld: ≈ 0.6 kB per row, 0.6–3.5 · 10⁸ recursion numbers per second o
 they exist to refuse runs that cannot finish — depth 5, 10⁵ seeds, 10⁸ particles — with
 a message that names the setting, not to predict run times. ``--force`` skips the guard.
 
+Building a game and solving it (value iteration) is counted from the model file's
+declared sizes, before anything is built (:func:`estimate_game`): the game's tables hold
+S · A_H · A_R · (|Θ| + 2K) numbers (reward, successors and their probabilities), value
+iteration about three times S · A_H · A_R · K · |Θ| (the gathered successor values, Q and
+V), and the builders their own intermediates (a maze ≈ 0.5 kB of Python lists per cell
+for its reachability search, ChefWorld (τ + 1)^M count vectors, GridWorld its feature
+maps). The exact fit (no tracker, :func:`estimate_exact`) adds its per-move tables.
+
 Limits: half of the machine's physical memory and 12 hours, or the environment variables
 ``PFHDP_MEMORY_LIMIT_GB`` and ``PFHDP_TIME_LIMIT_H``.
 """
@@ -24,12 +32,15 @@ import math
 import os
 from dataclasses import dataclass, field
 
-from .errors import ResourceLimitError
+from .errors import ModelFileError, ResourceLimitError
 
 __all__ = [
     "Estimate",
     "check_limits",
+    "check_game",
+    "estimate_exact",
     "estimate_fit",
+    "estimate_game",
     "estimate_interaction",
     "estimate_steps",
     "memory_limit",
@@ -187,6 +198,130 @@ def estimate_fit(game, *, depth_h: int, depth_r: int, num_particles: int, traces
                  f"{passes} passes over {traces} traces",
                  passes * steps * (factor * per_step / _RATE + _STEP_OVERHEAD_S))
     est.numbers_per_step = per_step
+    return est
+
+
+_MAZE_BYTES_PER_CELL = 120.0  # parsing: the layout's characters and per-cell tensors
+_MAZE_BYTES_PER_MOVE = 120.0  # the reachability search's Python lists (two per move)
+
+
+def _float_size() -> int:
+    import torch
+
+    return torch.empty((), dtype=torch.get_default_dtype()).element_size()
+
+
+def _layout_dims(layout) -> tuple[int, int]:
+    """Rows and columns of a maze layout as declared (a multi-line string, a list of row
+    strings or a nested array), without parsing it."""
+    if isinstance(layout, str):
+        rows = layout.splitlines()
+        return len(rows), max((len(r) for r in rows), default=0)
+    rows = list(layout)
+    first = rows[0] if rows else ""
+    return len(rows), (len(first) if isinstance(first, (str, list, tuple)) else 1)
+
+
+def game_sizes(game: dict) -> tuple[dict, float, str]:
+    """``({S, AH, AR, TH, K}, builder bytes, the setting that drives them)`` of a model
+    file's ``[game]`` section, from its declared sizes alone (nothing is built).
+
+    Raises:
+        TypeError, ValueError, KeyError, OverflowError: sizes of the wrong kind (the
+            game's builder names those; :func:`estimate_game` then counts nothing).
+    """
+    params = dict(game)
+    env = params.pop("env")
+    f = _float_size()
+    if env == "maze-v0":
+        R, C = _layout_dims(params["layout"])
+        A = 5 if params.get("allow_stay", False) is True else 4
+        K = A if float(params.get("slip", 0.0) or 0.0) > 0 else 1
+        S = R * C  # at most one state per cell
+        extra = S * (_MAZE_BYTES_PER_CELL + A * _MAZE_BYTES_PER_MOVE)
+        return (dict(S=S, AH=A, AR=1, TH=1, K=K), extra,
+                f"the {R}×{C} maze layout ([game] layout)")
+    if env == "chefworld-v0":
+        M = int(params.get("num_ingredients", 3))
+        tau = int(params.get("storage_limit", 5))
+        recipes = params.get("recipes")
+        N = len(recipes) if recipes is not None else int(params.get("num_recipes") or 4)
+        S, A = math.comb(M + tau, tau), M + 2
+        # the (τ + 1)^M count vectors and their lookup table; the stored items per joint
+        # action and their match against every recipe
+        extra = float(tau + 1) ** M * (M + 3) * 8 + S * A * A * (2 * M * 8 + N * M)
+        return (dict(S=S, AH=A, AR=A, TH=N, K=1), extra,
+                f"num_recipes = {N} × num_ingredients = {M} with storage_limit = {tau} "
+                f"([game], {S} states)")
+    if env == "gridworld-v0":
+        size, F = int(params.get("size", 5)), int(params.get("num_features", 3))
+        C, TH = size * size, 2 ** F
+        S = C * C
+        extra = S * 5 * TH * f * 2 + C * TH * f  # ρ of each agent's next cell
+        return (dict(S=S, AH=5, AR=5, TH=TH, K=1), extra,
+                f"size = {size} with num_features = {F} ([game], {S} states, "
+                f"{TH} preferences)")
+    if env == "tensors":
+        from .config import _nested_shape
+
+        r = _nested_shape(params["reward"], "reward", "<model>")
+        r = (*r, 1, 1, 1, 1)[:4]
+        if "transition" in params:
+            K = r[0]
+        else:
+            ns = _nested_shape(params.get("next_state", []), "next_state", "<model>")
+            K = ns[3] if len(ns) > 3 else 1
+        TH = r[3] if r[3] > 1 else len(params.get("prior", [0]) or [0])
+        return (dict(S=r[0], AH=r[1], AR=r[2], TH=TH, K=K), 0.0,
+                f"the [game] tensors ({r[0]} states × {r[1]} × {r[2]} actions × {TH} "
+                f"preferences, {K} successors)")
+    raise ValueError(f"unknown env {env!r}")
+
+
+def estimate_game(cfg, *, label: str | None = None) -> Estimate:
+    """Memory of building the game of model file ``cfg`` and of its value iteration, from
+    the declared sizes (module docstring), before anything is built. Sizes of the wrong
+    kind count nothing here: the game's builder reports them."""
+    est = Estimate()
+    try:
+        sz, extra, what = game_sizes(cfg.game)
+    except (TypeError, ValueError, KeyError, OverflowError, AttributeError, IndexError,
+            ModelFileError):  # e.g. a ragged tensor array: the builder names it
+        return est
+    f = _float_size()
+    joint = float(sz["S"]) * sz["AH"] * sz["AR"]
+    tables = joint * (sz["TH"] * f + sz["K"] * (8 + f))
+    vi = _COPIES * joint * sz["K"] * sz["TH"] * f
+    where = label or str(cfg.path or cfg.name)
+    est.add_memory(f"{what} of {where}, its tables and value iteration", extra + tables + vi)
+    return est
+
+
+def check_game(cfg, *, force: bool = False, where: str = "this run") -> None:
+    """Refuse, before it is built, a game whose tables, builder or value iteration are
+    above the memory limit (:func:`estimate_game`), unless ``force``."""
+    check_limits(estimate_game(cfg), force=force, where=where)
+
+
+def estimate_exact(games: dict, *, depth: int, num_moves: int, num_traces: int,
+                   label: str = "the traces") -> Estimate:
+    """Memory of the exact likelihood (no tracker): value iteration of each game, the
+    per-move tables ``[move, A_H, Θ]`` (Q rows, log π and their derivatives, a few
+    copies) and at depth ≥ 1 one planner evaluation per visited state (bounded by the
+    moves)."""
+    est = Estimate()
+    f = 8.0  # the exact path computes in the games' dtype; count double precision
+    AH = max(g.num_actions_h for g in games.values())
+    TH = max(g.num_thetas for g in games.values())
+    vi = max(_COPIES * g.num_states * g.num_actions_h * g.num_actions_r
+             * int(g.next_state.shape[-1]) * g.num_thetas * f for g in games.values())
+    tables = (2 * _COPIES * num_moves * AH * TH + num_traces * TH * _COPIES) * f
+    plan = 0.0
+    if depth > 0:
+        plan = max(min(g.num_states, num_moves) * _per_belief(g, depth) * f
+                   for g in games.values())
+    est.add_memory(f"{num_moves} moves of {num_traces} traces in {label} at depth = "
+                   f"{depth} (the exact likelihood's tables)", vi + tables + plan)
     return est
 
 

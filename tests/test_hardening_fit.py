@@ -569,3 +569,129 @@ def test_a_huge_sweep_grid_is_refused_before_it_is_expanded(tmp_path, capsys, mo
     assert "pfhdp sweep would take about" in msg
     assert f"160000 units of model 'chefworld-4x3' × 200 steps in the grid of {spec}" in msg
     assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------- 7: building the game and the exact path are counted
+@pytest.fixture(scope="module")
+def huge_maze(tmp_path_factory):
+    """A 3000×3000 maze model file (9 MB of layout; building it takes minutes and
+    gigabytes), never built by these tests."""
+    n = 3000
+    rows = ["#" * n, *["#" + "." * (n - 2) + "#"] * (n - 3), "#" + "." * (n - 3) + "G#",
+            "#" * n]
+    path = tmp_path_factory.mktemp("huge") / "big.toml"
+    path.write_text('name = "big"\n[game]\nenv = "maze-v0"\nlayout = '
+                    + json.dumps(rows) + '\n[human]\ndepth = 0\n')
+    return path
+
+
+def _never_build(monkeypatch, below: int = 0):
+    """Building a registered game fails the test (the guard must refuse first), except
+    a GridWorld of size < ``below``."""
+    import pfhdp_torch.envs as envs
+
+    real = envs.make_game
+
+    def make_game(env_id, **params):
+        if env_id == "gridworld-v0" and params.get("size", 5) < below:
+            return real(env_id, **params)
+        pytest.fail(f"the game {env_id} {list(params)} was built before the guard")
+
+    monkeypatch.setattr(envs, "make_game", make_game)
+
+
+@pytest.mark.parametrize("cmd", ["simulate", "fit-beta", "sweep"])
+def test_a_huge_maze_is_refused_before_it_is_built(huge_maze, mazes, tmp_path, capsys,
+                                                   monkeypatch, cmd):
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", "2")
+    _never_build(monkeypatch)
+    out = str(tmp_path / "o")
+    if cmd == "simulate":
+        argv = ["simulate", str(huge_maze), "--seeds", "1", "--steps", "2", "--out", out]
+    elif cmd == "fit-beta":
+        argv = ["fit-beta", str(mazes["one"]), "--model", str(huge_maze), "--method",
+                "grid", "--out", out]
+    else:
+        spec = tmp_path / "s.toml"
+        spec.write_text(f'[grid]\nmodel = ["{huge_maze}"]\nalgo = ["pfhdp-d0"]\n')
+        argv = ["sweep", str(spec), "--out", out]
+    assert main([*argv, "--no-progress"]) == 2
+    msg = _err(capsys)
+    assert "the 3000×3000 maze layout ([game] layout)" in msg, msg
+    assert "GB of memory" in msg and "the limit is 2 GB" in msg and "--force" in msg
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_game_grid_axis_is_counted_before_each_game_is_built(tmp_path, capsys,
+                                                               monkeypatch):
+    _never_build(monkeypatch, below=6)
+    spec = tmp_path / "s.toml"
+    spec.write_text('[grid]\nmodel = ["gridworld-5x5-f3"]\n"game.size" = [5, 200]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "size = 200 with num_features = 3 ([game], 1600000000 states" in _err(capsys)
+
+
+def test_reproduce_counts_its_games(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", "1e-6")
+    _never_build(monkeypatch)
+    assert main(["reproduce", "--figure", "4b", "--smoke", "--no-progress",
+                 "--out", str(tmp_path / "o")]) == 2
+    msg = _err(capsys)
+    assert msg.startswith("pfhdp: error: pfhdp reproduce needs about")
+    assert "its tables and value iteration" in msg
+
+
+def test_force_builds_a_game_above_the_limit(tmp_path, capsys, monkeypatch):
+    rows = random_layout(12, 12, seed=1)
+    model = tmp_path / "m.toml"
+    model.write_text(parse_model({"name": "m", "game": {"env": "maze-v0", "layout": rows},
+                                  "human": {"depth": 0}}).to_toml())
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", "1e-5")  # 10 kB
+    argv = ["simulate", str(model), "--seeds", "1", "--steps", "2", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 2
+    assert "the 12×12 maze layout" in _err(capsys)
+    assert main([*argv, "--out", str(tmp_path / "b"), "--force"]) == 0
+    assert (tmp_path / "b" / "summary.json").is_file()
+
+
+def test_the_exact_fit_counts_its_tables(mazes, tmp_path, capsys, monkeypatch):
+    from pfhdp_torch.config import load_model
+    from pfhdp_torch.resources import estimate_exact, estimate_game
+
+    model = mazes["models"] / "m0.toml"
+    cfg = load_model(model)
+    game = cfg.build_game(torch.float64)
+    walks = boltzmann_walks(game, 1.0, depth=0, num_walks=300, max_steps=20,
+                            generator=torch.Generator().manual_seed(5), model="m0")
+    ts = TraceSet(walks, games={"m0": game})
+    traces = write_traces(tmp_path / "many.jsonl", ts)
+    game_bytes = estimate_game(cfg).memory
+    exact = estimate_exact(ts.games, depth=0, num_moves=sum(t.num_steps for t in ts),
+                           num_traces=len(ts)).memory
+    assert exact > 2 * game_bytes  # a limit between them passes the game, refuses the fit
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", str((game_bytes + exact) / 2e9))
+    import pfhdp_torch.inference.traces as traces_mod  # the file's own bound is not tested here
+
+    monkeypatch.setattr(traces_mod, "max_trace_bytes", lambda: 10**9)
+    argv = ["fit-beta", str(traces), "--model", str(model), "--method", "grid",
+            "--grid-size", "21", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 2
+    msg = _err(capsys)
+    assert "(the exact likelihood's tables)" in msg and "300 traces" in msg, msg
+    assert main([*argv, "--out", str(tmp_path / "b"), "--force"]) == 0
+
+
+@pytest.mark.parametrize("suffix", ["jsonl", "csv"])
+def test_a_file_of_many_short_lines_is_bounded_by_its_lines(mazes, tmp_path, capsys,
+                                                            monkeypatch, suffix):
+    from pfhdp_torch.inference.traces import max_trace_bytes, max_trace_records
+
+    p = tmp_path / f"short.{suffix}"
+    head = "step,trace,state,action_r,action_h\n" if suffix == "csv" else ""
+    p.write_text(head + "0,a,0,0,0\n" * 20_000 if suffix == "csv" else "[]\n" * 20_000)
+    monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", "0.003")  # 6000 lines, 300 kB of file
+    assert max_trace_records() < 20_000 and p.stat().st_size < max_trace_bytes()
+    assert main(["fit-beta", str(p), "--models", str(mazes["models"]), "--no-progress",
+                 "--out", str(tmp_path / "f")]) == 2
+    line = max_trace_records() + 1
+    assert f"{p}:{line}: more than {max_trace_records():,} lines" in _err(capsys)

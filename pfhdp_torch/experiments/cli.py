@@ -104,7 +104,8 @@ def run(args) -> int:
     if args.smoke:  # a smoke run never replaces a full run's figures
         refuse_smoke_over_full_run(out)
     executor = _executor(args)
-    check_limits(estimate_reproduce(figs, seeds=seeds, smoke=args.smoke), force=args.force,
+    check_limits(estimate_reproduce(figs, seeds=seeds, smoke=args.smoke, force=args.force),
+                 force=args.force,
                  where="pfhdp reproduce")
     runs = reproduce(figs, out=args.out, seeds=seeds, smoke=args.smoke,
                      progress=not args.no_progress, executor=executor)
@@ -124,7 +125,8 @@ def run_sweep(args) -> int:
     spec = load_sweep(args.spec, force=args.force)
     check_output_dir(args.out, "--out")
     executor = _executor(args, spec.resources if args.executor == "ray" else None)
-    check_limits(estimate_sweep(spec), force=args.force, where="pfhdp sweep")
+    check_limits(estimate_sweep(spec, force=args.force), force=args.force,
+                 where="pfhdp sweep")
     r = sweep(spec, out=args.out, executor=executor, progress=not args.no_progress)
     print(f"sweep {spec.name}: {len(r.computed)} units run, {len(r.reused)} reused, "
           f"{r.seconds:.1f} s this run")

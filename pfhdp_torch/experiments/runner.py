@@ -553,17 +553,20 @@ def _resolve(names: Iterable[str] | str | None) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def estimate_units(units: Iterable[tuple[Unit, ModelConfig, dict[str, str]]], seeds: int):
+def estimate_units(units: Iterable[tuple[Unit, ModelConfig, dict[str, str]]], seeds: int,
+                   *, force: bool = False, where: str = "this run"):
     """Memory (the largest unit) and time (all units) of running ``units``, each given
     with its model file and how its settings are named in messages (``label`` of
     :func:`~pfhdp_torch.resources.estimate_interaction`), as an
-    :class:`~pfhdp_torch.resources.Estimate`."""
-    from ..resources import Estimate, estimate_interaction, tracker_factor
+    :class:`~pfhdp_torch.resources.Estimate`. Each game is checked before it is built
+    (:func:`~pfhdp_torch.resources.check_game`, unless ``force``; refused as ``where``)."""
+    from ..resources import Estimate, check_game, estimate_interaction, tracker_factor
 
     est, games = Estimate(), {}
     for u, cfg, label in units:
         key = json.dumps([cfg.name, cfg.game], sort_keys=True)
         if key not in games:
+            check_game(cfg, force=force, where=where)
             games[key] = cfg.build_game()
         d0 = u.algo == "pfhdp-d0"
         tracked = u.algo in ("pfhdp", "pfhdp-d0")
@@ -578,7 +581,8 @@ def estimate_units(units: Iterable[tuple[Unit, ModelConfig, dict[str, str]]], se
 
 
 def estimate_reproduce(names: Iterable[str] | str | None = "all", *,
-                       seeds: int | Sequence[int] = 10, smoke: bool = False):
+                       seeds: int | Sequence[int] = 10, smoke: bool = False,
+                       force: bool = False):
     """Memory (the largest unit) and time (all units) of :func:`reproduce`, as a
     :class:`~pfhdp_torch.resources.Estimate`; settings are named as ``--seeds``."""
     n = seeds if isinstance(seeds, int) else len(list(seeds))
@@ -592,7 +596,7 @@ def estimate_reproduce(names: Iterable[str] | str | None = "all", *,
                     "seeds": "--seeds", "depth": f"depth of {u.model}",
                     "num_particles": f"num_particles of {u.model}",
                     "steps": f"steps of Fig. {name}"}))
-    return estimate_units(items, n)
+    return estimate_units(items, n, force=force, where="pfhdp reproduce")
 
 
 def reproduce(

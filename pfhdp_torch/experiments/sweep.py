@@ -60,10 +60,10 @@ from ..config import (
     load_model,
     resolve_model_path,
 )
-from ..errors import ModelFileError, PFHDPError
+from ..errors import ModelFileError, PFHDPError, ResourceLimitError
 from ..metrics import mean_se
 from ..outputs import atomic_write, json_bytes, write_outputs
-from ..resources import Estimate, check_limits, estimate_steps
+from ..resources import Estimate, check_game, check_limits, estimate_steps
 from .figures import Unit
 from .runner import (
     CSV_COLUMNS,
@@ -204,7 +204,7 @@ def parse_sweep(data: dict, *, path: Path | None = None, text: str = "",
     resources = _resources(data.get("resources", {}), fail)
     base = {m: _base_model(m, path, fail) for m in axes["model"]}
     _check_grid_size(axes, base, steps, where, force)
-    cells = _expand(axes, base, steps, fail)
+    cells = _expand(axes, base, steps, fail, force)
     return SweepSpec(name=name, path=path, text=text, seeds=seeds, steps=steps, axes=axes,
                      resources=resources, cells=cells,
                      model_files={m: c.to_toml() for m, c in base.items()})
@@ -347,17 +347,22 @@ def _show(v) -> str:
     return f"{v:g}" if isinstance(v, float) else repr(v) if isinstance(v, str) else str(v)
 
 
-def _override_cfg(cfg: ModelConfig, overrides, fail, what: str) -> ModelConfig:
+def _override_cfg(cfg: ModelConfig, overrides, fail, what: str,
+                  force: bool = False) -> ModelConfig:
     try:
         out = model_with_overrides(cfg, overrides)
         if any(k.startswith("game.") for k, _ in overrides):
+            check_game(out, force=force, where=f"pfhdp sweep ({what})")
             out.build_game()  # the [game] keys are checked by the game's builder
         return out
+    except ResourceLimitError:
+        raise
     except (ModelFileError, TypeError, ValueError) as exc:
         fail(f"[grid] {what}: {exc}")
 
 
-def _expand(axes: dict, base: dict, steps: int | None, fail) -> tuple[SweepCell, ...]:
+def _expand(axes: dict, base: dict, steps: int | None, fail,
+            force: bool = False) -> tuple[SweepCell, ...]:
     """Every point of the grid, each key's values checked on their own first (so that the
     message names the key), then every combination."""
     keys = [k for k in axes if k not in ("model", "algo")]
@@ -368,7 +373,8 @@ def _expand(axes: dict, base: dict, steps: int | None, fail) -> tuple[SweepCell,
                 fail(f"[grid] unknown key {k!r}: the [game] section of model {m!r} "
                      f"({cfg.path}) has no key {name!r}; it has {', '.join(cfg.game)}")
             for v in axes[k]:
-                _override_cfg(cfg, [(k, v)], fail, f"{k!r} = {_show(v)} for model {m!r}")
+                _override_cfg(cfg, [(k, v)], fail, f"{k!r} = {_show(v)} for model {m!r}",
+                              force)
     cells = []
     for m in axes["model"]:
         model_ref = str(Path(base[m].path).resolve()) if m.endswith(".toml") else m
@@ -376,7 +382,7 @@ def _expand(axes: dict, base: dict, steps: int | None, fail) -> tuple[SweepCell,
             overrides = tuple(zip(keys, combo))
             shown = ", ".join(f"{k} = {_show(v)}" for k, v in overrides)
             cfg = _override_cfg(base[m], overrides, fail, f"the combination {shown} for "
-                                f"model {m!r}") if overrides else base[m]
+                                f"model {m!r}", force) if overrides else base[m]
             T = steps if steps is not None else cfg.run.steps
             for a in axes["algo"]:
                 unit = Unit(model_ref, a, T, overrides=overrides)
@@ -388,13 +394,14 @@ def _expand(axes: dict, base: dict, steps: int | None, fail) -> tuple[SweepCell,
     return tuple(cells)
 
 
-def estimate_sweep(spec: SweepSpec):
+def estimate_sweep(spec: SweepSpec, *, force: bool = False):
     """Memory (the largest unit) and time (all units) of :func:`sweep`
     (:class:`~pfhdp_torch.resources.Estimate`), naming the spec's keys in messages."""
     where = spec.path or spec.name
     label = {"seeds": f"seeds of {where}", "steps": f"steps of {where}",
              "depth": "human.depth", "num_particles": "tracker.num_particles"}
-    return estimate_units([(c.unit, c.cfg, label) for c in spec.cells], len(spec.seeds))
+    return estimate_units([(c.unit, c.cfg, label) for c in spec.cells], len(spec.seeds),
+                          force=force, where="pfhdp sweep")
 
 
 # ------------------------------------------------------------------ the run

@@ -233,7 +233,7 @@ def run(args) -> int:
     from ..outputs import check_output_dir, refuse_clobber, stale_outputs, write_outputs
     from ..threads import configure_threads
     from .datasets import load_dataset
-    from .exact import build_exact_model
+    from .exact import build_exact_model, exact_path_applies
     from .fit import build_beta_model, fit_beta
 
     if args.method == "grid" and args.per_person:
@@ -241,7 +241,11 @@ def run(args) -> int:
                          "with --per-person")
     out = check_output_dir(args.out, "--out")
     save_path = _check_save_model(args.save_model)
-    data = load_dataset(args.traces, model=args.model, models_dir=args.models)
+    from ..resources import check_game, check_limits, estimate_exact
+
+    where = f"pfhdp fit-beta ({args.method})"
+    data = load_dataset(args.traces, model=args.model, models_dir=args.models,
+                        check=partial(check_game, force=args.force, where=where))
     traces, configs = data.traces, data.configs
     if args.device is not None:  # the likelihood on the device; β and the summaries on the CPU
         traces = traces.to(args.device)
@@ -266,6 +270,14 @@ def run(args) -> int:
         refuse_clobber(path, "--out", inputs)
     if save_path is not None:
         refuse_clobber(save_path, "--save-model", inputs)
+    depths = {c.human.depth for c in configs.values()}
+    if len(depths) == 1 and exact_path_applies(traces.games, depth := depths.pop()):
+        # the exact path's tables, before they are built
+        check_limits(estimate_exact(traces.games, depth=depth,
+                                    num_moves=sum(t.num_steps for t in traces),
+                                    num_traces=len(traces),
+                                    label=", ".join(str(t) for t in args.traces)),
+                     force=args.force, where=where)
     exact = build_exact_model(traces, cfg, theta_known=args.theta_known,
                               per_person=args.per_person, share_beta=args.share_beta,
                               prior_loc=args.prior_loc, prior_scale=args.prior_scale)

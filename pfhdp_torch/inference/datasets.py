@@ -10,6 +10,7 @@ nothing is loaded.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,7 +60,8 @@ def model_finder(models_dir: str | Path | None = None):
 
 def load_dataset(paths, *, models_dir: str | Path | None = None,
                  model: str | Path | ModelConfig | None = None, format: str | None = None,
-                 dtype: torch.dtype | None = None) -> Dataset:
+                 dtype: torch.dtype | None = None,
+                 check: Callable[[ModelConfig], None] | None = None) -> Dataset:
     """Read trace files whose traces may span several games.
 
     Args:
@@ -70,6 +72,8 @@ def load_dataset(paths, *, models_dir: str | Path | None = None,
             another model is an error, as for a single file).
         format: ``"jsonl"`` / ``"csv"`` to override the suffix.
         dtype: build the games in this floating type.
+        check: called with each model file before its game is built (e.g. a resource
+            guard, :func:`~pfhdp_torch.resources.check_game`); it raises to refuse.
     Raises:
         TraceFileError: problems in the files, or a model that cannot be loaded (at the
             trace's ``model`` field); nothing is loaded then.
@@ -78,6 +82,8 @@ def load_dataset(paths, *, models_dir: str | Path | None = None,
         raise ValueError("give either one model or a models folder, not both")
     if model is not None:
         cfg = model if isinstance(model, ModelConfig) else load_model(model)
+        if check is not None:
+            check(cfg)
         game = cfg.build_game(dtype)
         ts = read_traces(paths, game, model_name=cfg.name, format=format)
         return Dataset(ts, {next(iter(ts.games)): cfg})
@@ -86,6 +92,8 @@ def load_dataset(paths, *, models_dir: str | Path | None = None,
 
     def game_of(name: str):
         cfg = find(name)
+        if check is not None:
+            check(cfg)
         game = cfg.build_game(dtype)
         configs[name] = cfg
         return game

@@ -515,11 +515,23 @@ _FAST_STEP = re.compile(
     rf'(?:, "reward": ({_JSON_INT}(?:\.[0-9]+)?(?:[eE][-+]?[0-9]+)?))?\}}')
 
 
+def _lines(text: str) -> Iterator[str]:
+    """The lines of ``text`` one at a time (``\n`` or ``\r\n`` ends a line), without
+    holding a list of them."""
+    start, n = 0, len(text)
+    while start < n:
+        end = text.find("\n", start)
+        if end < 0:
+            end = n
+        yield text[start:end].removesuffix("\r")
+        start = end + 1
+
+
 def _read_jsonl(text: str, problems: _Problems):
     rows, metas = _Rows(), {}
     fast = _FAST_STEP.fullmatch
     lines, traces, ints, rewards = rows.line, rows.trace, rows.ints, rows.reward
-    for line_no, raw in enumerate(text.splitlines(), start=1):
+    for line_no, raw in enumerate(_lines(text), start=1):
         m = fast(raw)
         if m is not None:
             tr, *st, rw = m.groups()
@@ -909,6 +921,21 @@ def max_trace_bytes() -> int:
     return int(memory_limit() / _PARSE_FACTOR)
 
 
+#: a parsed line (record) takes at most about this many bytes (its row of Python objects,
+#: or its entry in the list of problems): the bound on the lines of a file, whatever its
+#: size
+_BYTES_PER_RECORD = 500
+
+
+def max_trace_records() -> int:
+    """The most lines (records) a trace file may have: the memory limit over
+    :data:`_BYTES_PER_RECORD` (a file of short lines stays within the size bound of
+    :func:`max_trace_bytes` and would still fill the memory)."""
+    from ..resources import memory_limit
+
+    return int(memory_limit() / _BYTES_PER_RECORD)
+
+
 def _too_large(path: Path, size: int, limit: int) -> str:
     return (f"trace file {str(path)!r} has {size:,} bytes, more than the {limit:,} that "
             "fit in the memory limit (PFHDP_MEMORY_LIMIT_GB, "
@@ -936,6 +963,12 @@ def _read_file(path: Path, fmt: str | None, problems: _Problems):
             raise TraceFileError(_too_large(path, len(data), limit))
         text = data.decode("utf-8-sig")  # a BOM (Excel's "CSV UTF-8") is fine
         del data
+        most = max_trace_records()
+        if text.count("\n", 0, len(text) - 1) >= most:  # counted before any is parsed
+            raise TraceFileError(
+                f"{path}:{most + 1}: more than {most:,} lines, the most that fit in the "
+                f"memory limit (PFHDP_MEMORY_LIMIT_GB, about {_BYTES_PER_RECORD} bytes a "
+                "parsed line); split the file or raise the limit")
     except FileNotFoundError:
         raise TraceFileError(f"trace file {str(path)!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
