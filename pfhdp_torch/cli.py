@@ -205,7 +205,12 @@ class _Terminated(KeyboardInterrupt):
     ``finally`` on the way out runs (staging folders are removed, Ray is shut down)."""
 
 
+_terminated = threading.Event()  # set by SIGTERM: a library (Ray's wait) may re-raise the
+# interrupt as a plain KeyboardInterrupt on its way out
+
+
 def _on_sigterm(signum, frame):
+    _terminated.set()
     raise _Terminated()
 
 
@@ -213,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     from .errors import PFHDPError
 
     old = None
+    _terminated.clear()
     if threading.current_thread() is threading.main_thread():
         old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
@@ -222,10 +228,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "simulate":
             return _simulate(args)
         return args.func(args)
-    except _Terminated:
-        print("pfhdp: terminated", file=sys.stderr)
-        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
+        if _terminated.is_set():  # _Terminated, or what a library made of it
+            print("pfhdp: terminated", file=sys.stderr)
+            return 128 + signal.SIGTERM
         # every output is staged and renamed only when complete: nothing half-written
         print("pfhdp: interrupted", file=sys.stderr)
         return 130

@@ -6,6 +6,7 @@ while the others are kept, and an unreachable cluster is an error at once, not a
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import sys
 import time
@@ -184,10 +185,14 @@ sys.exit(main(sys.argv[1:]))
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_a_ray_sweep_keeps_finished_units(tmp_path):
+@pytest.mark.parametrize("sig, rc_want, line", [
+    (signal.SIGINT, 130, "pfhdp: interrupted"), (signal.SIGTERM, 143, "pfhdp: terminated")],
+    ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_in_a_ray_sweep_keeps_finished_units(tmp_path, sig, rc_want, line):
     """A second Ray runtime, in a child process on a terminal (slow: its own start-up).
-    Ctrl-C comes 0.5 s after the first unit finished, while the others are held in their
-    tasks: that unit's file is kept whole, and nothing else is written."""
+    Ctrl-C (or a batch scheduler's SIGTERM) comes 0.5 s after the first unit finished,
+    while the others are held in their tasks: that unit's file is kept whole, nothing
+    else is written, and the terminal shows one line (no stack dump of Ray's runtime)."""
     sys.path.insert(0, str(Path(__file__).parent))
     from test_hardening import _interrupted, _one_line
 
@@ -197,9 +202,11 @@ def test_ctrl_c_in_a_ray_sweep_keeps_finished_units(tmp_path):
     script = tmp_path / "blocking_sweep.py"
     script.write_text(BLOCKING_SWEEP.replace("FREE", repr(free.key)))
     rc, text = _interrupted(["sweep", "spec.toml", "--out", "o", "--executor", "ray",
-                             "--workers", "2"], tmp_path, b"1/4 units", script=script)
-    assert rc == 130
-    _one_line(text)
+                             "--workers", "2"], tmp_path, b"1/4 units", script=script,
+                            sig=sig)
+    assert "Stack trace" not in text and "*** SIG" not in text, text[-3000:]
+    assert rc == rc_want
+    _one_line(text, line)
     out = tmp_path / "o"
     states = {c.unit: runner.verify_unit(runner.unit_path(out, c.unit, [0, 1]), c.unit, [0, 1])
               for c in spec.cells}

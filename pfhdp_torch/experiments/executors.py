@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
+import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 
 from ..config import ModelConfig
@@ -132,6 +134,13 @@ class RayExecutor:
             kw.update(address="local", num_cpus=n)
         else:
             kw.update(address=self.address)
+        # Ray's runtime installs its own handlers of SIGTERM and SIGINT in this process (a
+        # C++ one that prints a stack dump and kills the process): the caller's handlers
+        # are put back, so SIGTERM stays one line and exit 143 (cli.main), and the
+        # executor's own exit shuts Ray down
+        main = threading.current_thread() is threading.main_thread()
+        handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)} \
+            if main else {}
         try:
             ray.init(**kw)
         except Exception as exc:  # noqa: BLE001 — Ray raises many kinds here
@@ -139,6 +148,10 @@ class RayExecutor:
                 "a local Ray runtime"
             raise ExecutorError(f"could not start or join {where}: "
                                 f"{type(exc).__name__}: {exc}") from exc
+        finally:
+            for sig, handler in handlers.items():
+                if handler is not None:  # (None: a handler not set from Python)
+                    signal.signal(sig, handler)
         self._started = True
 
     def _check_feasible(self, ray) -> None:
