@@ -670,9 +670,10 @@ def test_the_exact_fit_counts_its_tables(mazes, tmp_path, capsys, monkeypatch):
                            num_traces=len(ts)).memory
     assert exact > 2 * game_bytes  # a limit between them passes the game, refuses the fit
     monkeypatch.setenv("PFHDP_MEMORY_LIMIT_GB", str((game_bytes + exact) / 2e9))
-    import pfhdp_torch.inference.traces as traces_mod  # the file's own bound is not tested here
+    import pfhdp_torch.inference.traces as traces_mod  # the file's own bounds: tested above
 
     monkeypatch.setattr(traces_mod, "max_trace_bytes", lambda: 10**9)
+    monkeypatch.setattr(traces_mod, "max_trace_records", lambda: 10**9)
     argv = ["fit-beta", str(traces), "--model", str(model), "--method", "grid",
             "--grid-size", "21", "--no-progress"]
     assert main([*argv, "--out", str(tmp_path / "a")]) == 2
