@@ -138,7 +138,7 @@ def _simulate(args) -> int:
     from .config import load_model
     from .outputs import check_output_dir, check_output_file, refuse_clobber, write_json
     from .plotting import plot_curves
-    from .resources import check_limits, estimate_interaction, tracker_factor
+    from .resources import check_game, check_limits, estimate_interaction, tracker_factor
     from .simulate import (
         build_agents,
         metrics_rows,
@@ -167,6 +167,8 @@ def _simulate(args) -> int:
                          f"seeds up to {last}, above the largest seed 2**63 - 1")
     # a range until the guard has passed (a list of 10¹¹ seeds is itself out of memory)
     seeds = range(args.seed_start, args.seed_start + args.seeds)
+    # building the game and its value iteration are counted before the game is built
+    check_game(cfg, force=args.force, where=f"pfhdp simulate {cfg.name}")
     game = cfg.build_game(device=args.device)
     tracked = args.algo in ("pfhdp", "pfhdp-d0")
     depth_h = 0 if args.algo == "pfhdp-d0" else cfg.human.depth
@@ -227,7 +229,12 @@ class _Terminated(KeyboardInterrupt):
     ``finally`` on the way out runs (staging folders are removed, Ray is shut down)."""
 
 
+_terminated = threading.Event()  # set by SIGTERM: a library (Ray's wait) may re-raise the
+# interrupt as a plain KeyboardInterrupt on its way out
+
+
 def _on_sigterm(signum, frame):
+    _terminated.set()
     raise _Terminated()
 
 
@@ -259,6 +266,7 @@ def _interrupt_raises() -> signal.Handlers | None:
 
 def main(argv: list[str] | None = None) -> int:
     old = None
+    _terminated.clear()
     try:
         from .errors import PFHDPError
 
@@ -270,10 +278,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "simulate":
             return _simulate(args)
         return args.func(args)
-    except _Terminated:
-        print("pfhdp: terminated", file=sys.stderr)
-        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
+        if _terminated.is_set():  # _Terminated, or what a library made of it
+            print("pfhdp: terminated", file=sys.stderr)
+            return 128 + signal.SIGTERM
         # every output is staged and renamed only when complete: nothing half-written
         print("pfhdp: interrupted", file=sys.stderr)
         return 130
