@@ -91,7 +91,7 @@ def through_tracker():
         "tracker": {"num_particles": 50, "kappa": 0.0}})
     game = cfg.build_game(dtype=F64)
     ag = build_agents(cfg, beta=1.0, game=game)
-    res = simulate(ag, steps=20, seeds=[0, 1, 2])
+    res = simulate(ag, steps=30, seeds=[0, 1, 2])
     ts = TraceSet(traces_from_result(res, game=game, model=cfg.name, robot=ag.robot,
                                      tracker=ag.tracker), game)
     return cfg, ts, TrackerSettings(kappa=None, atoms=_atoms())
@@ -226,11 +226,11 @@ def test_share_beta_map_optimises_through_the_tracker(tiny):
     shared = build_beta_model(ts, cfg, tracker=st, share_beta=True)
     fixed = build_beta_model(ts, cfg, tracker=st)
     fit = fit_beta(ts, cfg, method="map", model=shared)
-    # the AutoDelta mode maximises the density of β (log p(log β) − log β)
+    # the MAP is the mode of the posterior of log β (the centre of its Laplace interval)
     modes = {}
     for name, m in (("shared", shared), ("fixed", fixed)):
         u, w = _fine_grid(m)
-        modes[name] = float(u[int((w.log() - u).argmax())])
+        modes[name] = float(u[int(w.log().argmax())])
     assert abs(math.log(fit.beta) - modes["shared"]) < 0.02, (fit.beta, modes)
     # (the two modes differ by 0.03 here, too little to show that the tracker's share of
     # the gradient is used: test_share_beta_map_is_the_mode_through_the_tracker does)
