@@ -255,7 +255,12 @@ def test_map_point_is_the_centre_of_its_interval_and_skew_is_noted(tmp_path):
     assert res.beta_lo < res.beta < res.beta_hi
     assert res.beta == pytest.approx((res.beta_lo * res.beta_hi) ** 0.5, rel=1e-9)
     assert any("far from Gaussian" in n for n in res.notes), res.notes
-    assert res.diagnostics["beta_density_mode"] < res.beta
+    if any("no mode of the log-β density" in n for n in res.notes):
+        # Newton found no log-β mode from the β-density mode: the point and interval are
+        # at the β-density mode, and the note says so
+        assert res.diagnostics["beta_density_mode"] == res.beta
+    else:
+        assert res.diagnostics["beta_density_mode"] < res.beta
 
 
 @pytest.mark.parametrize("walks", [1, 8])

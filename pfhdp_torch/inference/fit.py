@@ -1023,6 +1023,8 @@ def _laplace(model: BetaModel, v0: torch.Tensor, notes: list):
         if not ok:  # fall back to the curvature at the AutoDelta mode
             v, H = v0, _hessian(lambda x: _log_joint(model, x), v0)
             ok = True
+            notes.append("Newton's method found no mode of the log-β density; the point and "
+                         "the Laplace interval are at the mode of the β density instead")
     cov = None
     if ok:
         try:
