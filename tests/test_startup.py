@@ -53,7 +53,7 @@ runpy.run_module("pfhdp_torch", run_name="__main__", alter_sys=True)
 """
 
 
-def _interrupt(tmp_path: Path, launcher: list[str], ready) -> tuple:
+def _interrupt(tmp_path: Path, launcher: list[str], ready, sig=signal.SIGINT) -> tuple:
     """Start ``launcher simulate …``, send SIGINT once ``ready(proc)`` holds; return the
     exit code, stderr, stdout and whether ``--out`` was left empty."""
     out = tmp_path / "out"
@@ -66,7 +66,7 @@ def _interrupt(tmp_path: Path, launcher: list[str], ready) -> tuple:
         while not ready(proc) and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.005)
         assert proc.poll() is None, ("finished before the signal", proc.communicate())
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -83,6 +83,14 @@ def test_ctrl_c_inside_a_library_import_still_prints_one_line_and_exits_130(tmp_
     got = _interrupt(tmp_path, [sys.executable, "-c", _HELD_NUMPY, str(marker)],
                      lambda proc: marker.exists())
     assert got == _INTERRUPTED
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_sigterm_inside_a_library_import_prints_one_line_and_exits_143(tmp_path):
+    marker = tmp_path / "marker"
+    got = _interrupt(tmp_path, [sys.executable, "-c", _HELD_NUMPY, str(marker)],
+                     lambda proc: marker.exists(), sig=signal.SIGTERM)
+    assert got == (143, "pfhdp: terminated\n", "", True)
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
