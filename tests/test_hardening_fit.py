@@ -120,7 +120,7 @@ def test_compare_without_plot_writes_nothing(fits, tmp_path, capsys, monkeypatch
     assert main(["compare", str(d0), str(d1), "--plot", "c.png", "--json", "c.json"]) == 0
     assert (tmp_path / "c.png").stat().st_size > 0
     table = json.loads((tmp_path / "c.json").read_text())  # strict JSON
-    assert set(table) == {"d0", "d1"}
+    assert set(table["models"]) == {"d0", "d1"}
 
 
 # ------------------------------------------------- 2: a re-fit replaces the set
