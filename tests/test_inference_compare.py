@@ -352,3 +352,11 @@ print("arviz" in sys.modules)
     idata = _load(tmp_path / "loo.nc")
     assert "trace_person" in idata.log_likelihood.coords
     assert "point_log_likelihood" in idata.groups()
+
+
+def test_bench_loo_smoke(capsys):
+    from _bench import run_benchmark
+
+    assert run_benchmark("bench_loo", "--smoke") == 0
+    out = capsys.readouterr().out
+    assert out.count("ratio") == 2
