@@ -33,16 +33,24 @@ A model file has the sections below; every key is optional except ``game.env``::
     human_guess = "default"                  # "random": b_H⁽⁰⁾ ~ flat Dirichlet per episode
     [run]
     steps = 200
+    [reward]                                 # weights of the game's named reward features
+    dish = 1.0                               # (CIRLGame.reward_feature_names), overriding
+                                             # the env's defaults; without it the game's own
 
 A maze (:func:`~pfhdp_torch.envs.make_maze`, docs/datasets.md) is ``env = "maze-v0"``
 with ``layout = ["#####", "#S.G#", "#####"]`` and optional ``step_cost``, ``goal_reward``,
-``slip``, ``allow_stay``, ``gamma``, ``goals``/``starts`` (``[[row, col], …]``).
+``slip``, ``allow_stay``, ``gamma``, ``goals``/``starts`` (``[[row, col], …]``), tile
+costs in ``[game.tile_costs]`` (``a = 2.0``) and ``theta_tiles = ["a", "b"]`` with
+``costly_tile_cost``. A feature name with a dot is a dotted key in ``[reward]``
+(``tile_cost.a = 2.0``, or quoted ``"tile_cost.a" = 2.0``).
 
 With ``env = "tensors"`` the ``[game]`` section holds the tensors of
 :meth:`CIRLGame.from_tensors` as nested arrays (``reward``, ``next_state`` (with
 ``next_prob`` for the sparse stochastic form) or ``transition``, optional ``terminal``,
-``initial``, ``prior``, ``theta_features``, ``gamma``), validated the same way as a game
-built in code.
+``initial``, ``prior``, ``theta_features``, ``gamma``, and optionally
+``reward_features`` [feature, state, action_h, action_r, theta] with
+``reward_feature_names`` and ``reward_weights``, when ``reward`` may be left out), validated
+the same way as a game built in code.
 """
 
 from __future__ import annotations
@@ -153,6 +161,8 @@ class ModelConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     run: RunConfig = field(default_factory=RunConfig)
     path: Path | None = None
+    #: ``[reward]``: weights by reward-feature name, over the game's own
+    reward: dict[str, float] = field(default_factory=dict)
 
     def build_game(self, dtype: torch.dtype | None = None, *,
                    device: torch.device | str | None = None) -> CIRLGame:
@@ -178,6 +188,16 @@ class ModelConfig:
             raise
         except (GameValidationError, ValueError, TypeError) as exc:
             raise ModelFileError(f"{where}: [game]: {exc}") from exc
+        if self.reward:
+            names = game.reward_feature_names
+            if names is None:
+                raise ModelFileError(f"{where}: [reward] sets weights, but the game has no "
+                                     "named reward features")
+            for key in self.reward:
+                if key not in names:
+                    raise ModelFileError(f"{where}: [reward] unknown feature {key!r}; the "
+                                         f"game's features are {', '.join(names)}")
+            game = game.with_reward_weights(self.reward)
         return game
 
     def to_toml(self) -> str:
@@ -189,6 +209,9 @@ class ModelConfig:
             for k, v in asdict(getattr(self, section)).items():
                 if v is not None:
                     lines.append(f"{k} = {_toml_value(v)}")
+        if self.reward:
+            lines += ["", "[reward]"]
+            lines += [f"{_toml_value(k)} = {_toml_value(v)}" for k, v in self.reward.items()]
         return "\n".join(lines) + "\n"
 
     @property
@@ -232,13 +255,17 @@ def _toml_value(v) -> str:
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_value(str(k))} = {_toml_value(x)}"
+                               for k, x in v.items()) + "}"
     if isinstance(v, float):
         return repr(v)
     return str(v)
 
 
-_FLOAT_TENSORS = ("reward", "transition", "next_prob", "initial", "prior", "theta_features")
-_TENSOR_KEYS = (*_FLOAT_TENSORS, "next_state", "terminal", "gamma")
+_FLOAT_TENSORS = ("reward", "transition", "next_prob", "initial", "prior", "theta_features",
+                  "reward_features", "reward_weights")
+_TENSOR_KEYS = (*_FLOAT_TENSORS, "next_state", "terminal", "gamma", "reward_feature_names")
 
 
 def _nested_shape(v, key: str, where: str, path: str = "") -> tuple[int, ...]:
@@ -281,6 +308,12 @@ def _tensor_params(params: dict, where: str = "<model>") -> dict:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ModelFileError(f"{where}: [game] gamma must be a number, got {v!r}")
             out[k] = float(v)
+            continue
+        if k == "reward_feature_names":
+            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+                raise ModelFileError(f"{where}: [game] reward_feature_names must be an array "
+                                     f"of strings, got {v!r}")
+            out[k] = tuple(v)
             continue
         if not isinstance(v, list):
             raise ModelFileError(f"{where}: [game] {k} must be an array, got {v!r}")
@@ -381,7 +414,7 @@ def load_model(model: str | Path) -> ModelConfig:
 def parse_model(data: dict, *, path: Path | None = None, name: str | None = None) -> ModelConfig:
     """Validate a model-file dictionary (as parsed from TOML)."""
     where = str(path) if path else "<model>"
-    allowed = {"name", "game", *_SECTIONS}
+    allowed = {"name", "game", "reward", *_SECTIONS}
     for key in data:
         if key not in allowed:
             raise ModelFileError(
@@ -436,7 +469,31 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
     nm = data.get("name", name or (path.stem if path else "model"))
     if not isinstance(nm, str):
         raise ModelFileError(f"{where}: name must be a string, got {nm!r}")
-    return ModelConfig(name=nm, game=dict(game), path=path, **sections)
+    reward = _reward_section(where, data.get("reward", {}))
+    return ModelConfig(name=nm, game=dict(game), path=path, reward=reward, **sections)
+
+
+def _reward_section(where: str, raw) -> dict[str, float]:
+    """``[reward]`` as ``{feature name: weight}``: dotted keys (``tile_cost.a = 2.0``, a
+    nested table in TOML) and quoted ones (``"tile_cost.a" = 2.0``) both name the feature
+    ``tile_cost.a``; every weight a finite number. Names are checked against the game in
+    :meth:`ModelConfig.build_game`."""
+    if not isinstance(raw, dict):
+        raise ModelFileError(f"{where}: [reward] must be a table of feature weights")
+    out: dict[str, float] = {}
+
+    def walk(table: dict, prefix: str) -> None:
+        for k, v in table.items():
+            key = f"{prefix}{k}"
+            if isinstance(v, dict):
+                walk(v, key + ".")
+                continue
+            if key in out:
+                raise ModelFileError(f"{where}: [reward] {key} is set twice")
+            out[key] = _check_number(f"{where}: [reward]", key, v, kind=float)
+
+    walk(raw, "")
+    return out
 
 
 def _drop_move_window(where, raw: dict) -> dict:

@@ -17,7 +17,8 @@ belief-space recursion cheap: a planning step touches only reachable successors.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 
 import torch
 
@@ -80,6 +81,85 @@ def _check_successors(ns: torch.Tensor, S: int) -> None:
 _TENSOR_FIELDS = ("reward", "next_state", "next_prob", "terminal", "initial", "prior",
                   "theta_features")
 _FLOAT_FIELDS = ("next_prob", "reward", "initial", "prior", "theta_features")
+#: the optional tensor fields (``None`` on a game built without them)
+_OPTIONAL_TENSORS = ("reward_features", "reward_weights")
+_OPTIONAL_FLOATS = ("reward_features", "reward_weights")
+
+
+def _reward_tolerance(reward: torch.Tensor, bound: float) -> float:
+    """Round-off allowed between ``reward`` and Σ_k w_k φ_k: a few hundred ulps of the
+    scale max(1, max |r|, ``bound``) (``bound`` ≥ max Σ_k |w_k φ_k|), at float32's precision
+    or the dtype's if coarser (a float32 game cast to float64 keeps float32's round-off)."""
+    scale = max(float(reward.abs().max()), bound, 1.0)
+    eps = max(torch.finfo(reward.dtype).eps, torch.finfo(torch.float32).eps)
+    return 256 * eps * scale
+
+
+def _check_reward_features(game: CIRLGame) -> None:
+    """Validate the optional reward features: all three fields or none, shapes
+    ``[feature, *reward.shape]`` and ``[feature]``, unique names, reward == Σ_k w_k φ_k."""
+    phi, names, w = game.reward_features, game.reward_feature_names, game.reward_weights
+    given = [k for k, v in (("reward_features", phi), ("reward_feature_names", names),
+                            ("reward_weights", w)) if v is not None]
+    if not given:
+        return
+    if len(given) != 3:
+        missing = [k for k in ("reward_features", "reward_feature_names", "reward_weights")
+                   if k not in given]
+        raise GameValidationError(
+            f"reward features need reward_features, reward_feature_names and reward_weights "
+            f"together, but {', '.join(missing)} is missing")
+    r = game.reward
+    if not isinstance(phi, torch.Tensor) or not phi.is_floating_point():
+        raise GameValidationError("reward_features must be a floating tensor [feature, state, "
+                                  "action_h, action_r, theta]")
+    if phi.dim() != 5 or tuple(phi.shape[1:]) != tuple(r.shape) or phi.shape[0] < 1:
+        raise GameValidationError(
+            "reward_features must have shape [feature, state, action_h, action_r, theta] = "
+            f"[F ≥ 1, {', '.join(map(str, r.shape))}], but has shape {tuple(phi.shape)}")
+    F = phi.shape[0]
+    if not isinstance(names, tuple) or not all(isinstance(n, str) for n in names):
+        raise GameValidationError(f"reward_feature_names must be a tuple of strings, got "
+                                  f"{names!r}")
+    if len(names) != F:
+        raise GameValidationError(f"reward_feature_names has {len(names)} entries, but "
+                                  f"reward_features has {F} features")
+    for n in names:
+        if not n or n != n.strip() or any(c.isspace() for c in n):
+            raise GameValidationError(f"reward feature name {n!r} must be non-empty and hold "
+                                      "no spaces")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise GameValidationError(f"reward feature names must be unique, but {dup} repeat")
+    if not isinstance(w, torch.Tensor) or tuple(w.shape) != (F,):
+        shape = tuple(w.shape) if isinstance(w, torch.Tensor) else type(w).__name__
+        raise GameValidationError(f"reward_weights must be a tensor of shape [feature] = "
+                                  f"({F},), got {shape}")
+    for k, x in (("reward_features", phi), ("reward_weights", w)):
+        if x.device != r.device:
+            raise GameValidationError(
+                f"every tensor of a game must be on one device, but reward is on {r.device} "
+                f"and {k} on {x.device} (use game.to(device))")
+        if x.dtype != r.dtype:
+            raise GameValidationError(f"{k} must have the game's dtype {r.dtype}, but has "
+                                      f"{x.dtype}")
+    with torch.no_grad():
+        _check_finite("reward_weights", w, ("feature",))
+        lo, hi = torch.aminmax(phi.flatten(1), dim=1)  # one pass; NaN or ±inf show here
+        bad = ~(torch.isfinite(lo) & torch.isfinite(hi))
+        if bool(bad.any()):
+            k = int(bad.nonzero()[0])
+            _check_finite(f"reward_features[{k}]", phi[k], ("s", "a_h", "a_r", "theta"))
+        bound = float((w.abs() * torch.maximum(lo.abs(), hi.abs())).sum())
+        total = torch.tensordot(w, phi, dims=1)  # Σ_k w_k φ_k: [S, AH, AR, Θ]
+        err = (total - r).abs()
+        tol = _reward_tolerance(r, bound)
+        if bool((err > tol).any()):
+            idx = tuple(int(i) for i in (err > tol).nonzero()[0])
+            raise GameValidationError(
+                "reward must equal Σ_k reward_weights[k] · reward_features[k], but at "
+                f"[{_fmt_index(('s', 'a_h', 'a_r', 'theta'), idx)}] reward = "
+                f"{r[idx].item():.9g} and Σ_k w_k φ_k = {total[idx].item():.9g}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,6 +180,15 @@ class CIRLGame:
         theta_features: φ(θ), ``[theta, k]`` (one-hot by default).
         name: a label for logs and plots.
         action_h_names / action_r_names / theta_names: optional labels.
+        reward_features: optional named reward features φ_k(s, a_H, a_R; θ),
+            ``[feature, state, action_h, action_r, theta]`` in the game's dtype, with
+        reward_feature_names: their names (a tuple of unique strings, e.g.
+            ``("step_cost", "goal_reward")``) and
+        reward_weights: their weights w_k, ``[feature]``; the reward is their sum
+            r = Σ_k w_k φ_k (checked to round-off). Features carry the sign, weights are
+            the magnitudes a user writes: a step cost has φ = −1 per step and w = the
+            cost. All three are ``None`` on a game built without features;
+            :meth:`with_reward_weights` builds the game of other weights.
     """
 
     next_state: torch.Tensor
@@ -115,13 +204,16 @@ class CIRLGame:
     action_r_names: tuple[str, ...] | None = None
     theta_names: tuple[str, ...] | None = None
     meta: dict = field(default_factory=dict)
+    reward_features: torch.Tensor | None = None
+    reward_feature_names: tuple[str, ...] | None = None
+    reward_weights: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ builders
     @classmethod
     def from_tensors(
         cls,
         *,
-        reward: torch.Tensor,
+        reward: torch.Tensor | None = None,
         transition: torch.Tensor | None = None,
         next_state: torch.Tensor | None = None,
         next_prob: torch.Tensor | None = None,
@@ -133,12 +225,16 @@ class CIRLGame:
         name: str = "game",
         dtype: torch.dtype | None = None,
         device: torch.device | str | None = None,
+        reward_features: torch.Tensor | None = None,
+        reward_feature_names: tuple[str, ...] | list[str] | None = None,
+        reward_weights: torch.Tensor | None = None,
         **labels,
     ) -> CIRLGame:
         """Build and validate a game.
 
         Args:
-            reward: r, ``[state, action_h, action_r, theta]``.
+            reward: r, ``[state, action_h, action_r, theta]``; may be left out when
+                ``reward_features`` and ``reward_weights`` are given (then r = Σ_k w_k φ_k).
             transition: dense T(s' | s, a_H, a_R), ``[state, action_h, action_r, state_next]``.
             next_state: deterministic successor table ``[state, action_h, action_r]``
                 (long), or with ``next_prob`` the sparse successor form
@@ -154,7 +250,25 @@ class CIRLGame:
             dtype: floating dtype of the game (default: the reward's, or torch's default).
             device: where every tensor of the game lives (default: the reward's device);
                 the tensors given are moved there.
+            reward_features: φ, ``[feature, state, action_h, action_r, theta]``, with
+            reward_feature_names: one unique name per feature and
+            reward_weights: w ``[feature]``: the reward as named weighted features
+                (r = Σ_k w_k φ_k, checked; see :meth:`with_reward_weights`).
         """
+        if reward is None:
+            if reward_features is None or reward_weights is None:
+                raise GameValidationError("give reward=, or reward_features= with "
+                                          "reward_weights= (then reward = Σ_k w_k φ_k)")
+            phi = torch.as_tensor(reward_features, device=device)
+            if not phi.is_floating_point():
+                phi = phi.to(torch.get_default_dtype())
+            w = torch.as_tensor(reward_weights, device=phi.device).to(phi.dtype)
+            if phi.dim() != 5 or w.dim() != 1 or w.shape[0] != phi.shape[0]:
+                raise GameValidationError(
+                    "reward_features must have shape [feature, state, action_h, action_r, "
+                    f"theta] and reward_weights [feature], got {tuple(phi.shape)} and "
+                    f"{tuple(w.shape)}")
+            reward = torch.tensordot(w, phi, dims=1)
         reward = torch.as_tensor(reward, device=device)
         device = reward.device
         if not reward.is_floating_point():
@@ -223,6 +337,18 @@ class CIRLGame:
             prior = torch.full((TH,), 1.0 / TH, dtype=dtype, device=device)
         if theta_features is None:
             theta_features = torch.eye(TH, dtype=dtype, device=device)
+        features = {}
+        if reward_features is not None:
+            features["reward_features"] = torch.as_tensor(reward_features,
+                                                          device=device).to(dtype)
+        if reward_weights is not None:
+            features["reward_weights"] = torch.as_tensor(reward_weights,
+                                                         device=device).to(dtype)
+        if reward_feature_names is not None:
+            if isinstance(reward_feature_names, str):
+                raise GameValidationError("reward_feature_names must be a sequence of names, "
+                                          f"got the string {reward_feature_names!r}")
+            features["reward_feature_names"] = tuple(reward_feature_names)
         return cls(
             next_state=nxt,
             next_prob=prob,
@@ -233,6 +359,7 @@ class CIRLGame:
             gamma=float(gamma),
             theta_features=torch.as_tensor(theta_features, device=device).to(dtype),
             name=name,
+            **features,
             **labels,
         )
 
@@ -304,6 +431,7 @@ class CIRLGame:
             names = getattr(self, attr)
             if names is not None and len(names) != n:
                 raise GameValidationError(f"{attr} has {len(names)} entries, expected {n}")
+        _check_reward_features(self)
 
     # --------------------------------------------------------------- properties
     @property
@@ -334,6 +462,68 @@ class CIRLGame:
     @property
     def is_deterministic(self) -> bool:
         return self.next_state.shape[-1] == 1
+
+    def reward_weight(self, name: str) -> float:
+        """The weight w_k of the reward feature ``name`` (a float).
+
+        Raises:
+            ValueError: the game has no reward features, or none of that name (the
+                message lists the game's names).
+        """
+        return float(self.reward_weights[self._feature_index(name)])
+
+    def _feature_index(self, name: str) -> int:
+        names = self.reward_feature_names
+        if names is None:
+            raise ValueError(
+                f"game {self.name!r} has no named reward features (built without "
+                "reward_features=); its reward is a plain tensor")
+        if name not in names:
+            raise ValueError(f"game {self.name!r} has no reward feature {name!r}; its features "
+                             f"are {', '.join(names)}")
+        return names.index(name)
+
+    def with_reward_weights(self, weights: Mapping[str, float | torch.Tensor]) -> CIRLGame:
+        """The game whose reward is Σ_k w_k φ_k with the named weights replaced.
+
+        Args:
+            weights: ``{feature name: weight}``; a weight is a number or a 0-d tensor
+                (one that requires grad makes the new reward differentiable in it:
+                ∂r/∂w_k = φ_k). Features not named keep their weights.
+        Returns:
+            A new game with ``reward`` = Σ_k w_k φ_k ``[state, action_h, action_r, theta]``
+            and ``reward_weights`` = w ``[feature]``; transitions, prior, labels and
+            ``meta`` are shared with this game.
+        Raises:
+            ValueError: the game has no reward features, an unknown name (the message
+                lists the game's names), or a weight that is not a finite scalar.
+        """
+        if not isinstance(weights, Mapping):
+            raise ValueError(f"with_reward_weights takes a mapping {{feature name: weight}}, "
+                             f"got {type(weights).__name__}")
+        index = {name: self._feature_index(name) for name in weights}
+        cols = list(self.reward_weights.unbind(0))
+        for name, v in weights.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float, torch.Tensor)):
+                raise ValueError(f"the weight of reward feature {name!r} must be a number or a "
+                                 f"0-d tensor, got {v!r}")
+            t = torch.as_tensor(v, dtype=self.dtype, device=self.device)
+            if t.dim() != 0:
+                raise ValueError(f"the weight of reward feature {name!r} must be a scalar, got "
+                                 f"shape {tuple(t.shape)}")
+            if not bool(torch.isfinite(t.detach())):
+                raise ValueError(f"the weight of reward feature {name!r} must be finite, got "
+                                 f"{t.item()}")
+            cols[index[name]] = t
+        w = torch.stack(cols)  # [feature]
+        reward = torch.tensordot(w, self.reward_features, dims=1)  # Σ_k w_k φ_k
+        # r is Σ w φ by construction and every other field is this game's (validated)
+        game = object.__new__(CIRLGame)
+        for f in fields(CIRLGame):
+            object.__setattr__(game, f.name, getattr(self, f.name))
+        object.__setattr__(game, "reward", reward)
+        object.__setattr__(game, "reward_weights", w)
+        return game
 
     def transition_prob(
         self, state: torch.Tensor, action_h: torch.Tensor, action_r: torch.Tensor,
@@ -381,7 +571,8 @@ class CIRLGame:
                 dtype = a
             else:
                 device = a
-        moved = {k: getattr(self, k) for k in _TENSOR_FIELDS}
+        moved = {k: getattr(self, k) for k in _TENSOR_FIELDS + _OPTIONAL_TENSORS
+                 if getattr(self, k) is not None}
         if device is not None:
             device = canonical_device(device)
             if device == self.device and dtype is None:
@@ -390,8 +581,9 @@ class CIRLGame:
         elif dtype is None:
             return self
         if dtype is not None:
-            for k in _FLOAT_FIELDS:
-                moved[k] = moved[k].to(dtype)
+            for k in _FLOAT_FIELDS + _OPTIONAL_FLOATS:
+                if k in moved:
+                    moved[k] = moved[k].to(dtype)
             # rows valid at the old precision are renormalised at the new one
             for k in ("next_prob", "initial", "prior"):
                 moved[k] = moved[k] / moved[k].sum(-1, keepdim=True)
@@ -402,6 +594,7 @@ class CIRLGame:
             action_r_names=self.action_r_names,
             theta_names=self.theta_names,
             meta=dict(self.meta),
+            reward_feature_names=self.reward_feature_names,
             **moved,
         )
 

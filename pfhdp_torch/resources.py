@@ -241,8 +241,13 @@ def game_sizes(game: dict) -> tuple[dict, float, str]:
         A = 5 if params.get("allow_stay", False) is True else 4
         K = A if float(params.get("slip", 0.0) or 0.0) > 0 else 1
         S = R * C  # at most one state per cell
-        extra = S * (_MAZE_BYTES_PER_CELL + A * _MAZE_BYTES_PER_MOVE)
-        return (dict(S=S, AH=A, AR=1, TH=1, K=K), extra,
+        layout = params["layout"]
+        rows = layout.splitlines() if isinstance(layout, str) else list(layout)
+        types = {ch for row in rows if isinstance(row, str) for ch in row if ch.islower()}
+        TH = 2 ** len(params.get("theta_tiles") or ())
+        feats = 2 + len(types) + (TH > 1)  # the reward features of make_maze
+        extra = S * (_MAZE_BYTES_PER_CELL + A * _MAZE_BYTES_PER_MOVE + 2 * feats * A * TH * f)
+        return (dict(S=S, AH=A, AR=1, TH=TH, K=K), extra,
                 f"the {R}×{C} maze layout ([game] layout)")
     if env == "chefworld-v0":
         M = int(params.get("num_ingredients", 3))
@@ -253,6 +258,7 @@ def game_sizes(game: dict) -> tuple[dict, float, str]:
         # the (τ + 1)^M count vectors and their lookup table; the stored items per joint
         # action and their match against every recipe
         extra = float(tau + 1) ** M * (M + 3) * 8 + S * A * A * (2 * M * 8 + N * M)
+        extra += S * A * A * N * f  # the reward feature "dish"
         return (dict(S=S, AH=A, AR=A, TH=N, K=1), extra,
                 f"num_recipes = {N} × num_ingredients = {M} with storage_limit = {tau} "
                 f"([game], {S} states)")
@@ -261,13 +267,17 @@ def game_sizes(game: dict) -> tuple[dict, float, str]:
         C, TH = size * size, 2 ** F
         S = C * C
         extra = S * 5 * TH * f * 2 + C * TH * f  # ρ of each agent's next cell
+        extra += 2 * F * S * 25 * TH * f  # the F reward features and their product
         return (dict(S=S, AH=5, AR=5, TH=TH, K=1), extra,
                 f"size = {size} with num_features = {F} ([game], {S} states, "
                 f"{TH} preferences)")
     if env == "tensors":
         from .config import _nested_shape
 
-        r = _nested_shape(params["reward"], "reward", "<model>")
+        if "reward" in params:
+            r = _nested_shape(params["reward"], "reward", "<model>")
+        else:  # built from reward_features [feature, state, action_h, action_r, theta]
+            r = _nested_shape(params["reward_features"], "reward_features", "<model>")[1:]
         r = (*r, 1, 1, 1, 1)[:4]
         if "transition" in params:
             K = r[0]

@@ -19,6 +19,9 @@ ingredients and a storage limit τ = 5. This module fixes one reading of it
 * **Reward.** ``r(s, a_H, a_R; θ) = 1`` when a dish is cooked whose count vector
   equals recipe θ exactly, else 0. Cumulative reward therefore counts completed
   dishes, as in the paper. There are no terminal states.
+* **Reward features** (:meth:`~pfhdp_torch.game.CIRLGame.with_reward_weights`): one,
+  ``"dish"``: φ = +1 when a dish equal to recipe θ is cooked, weight 1 (the reward
+  above). The game has no costs, so no other feature.
 * **Θ.** θ indexes the N recipes (distinct multisets of 2..τ items); the prior is
   uniform and ``theta_features`` is one-hot.
 """
@@ -201,7 +204,7 @@ def make_chefworld(
 
     Returns:
         A deterministic game with ``C(M + τ, τ)`` states, M + 2 actions per agent and
-        N thetas; ``meta`` holds ``"env_id"``, ``"params"``, ``"recipes"``
+        N thetas and one reward feature ``"dish"`` (weight 1); ``meta`` holds ``"env_id"``, ``"params"``, ``"recipes"``
         (``[theta, ingredient]`` long) and ``"states"`` (``[state, ingredient]`` long).
 
     Raises:
@@ -244,6 +247,7 @@ def make_chefworld(
     # r = 1[cook] · 1[stored == recipe θ]: [state, action_h, action_r, theta].
     matches = (stored[..., None, :] == recipe_t).all(-1)
     reward = (matches & cooks[None, :, :, None]).to(torch.get_default_dtype())
+    dish = reward.clone()  # φ_dish: [state, action_h, action_r, theta]
 
     action_names = tuple(f"add:{i}" for i in range(M)) + ("wait", "cook")
     theta_names = tuple(
@@ -253,6 +257,9 @@ def make_chefworld(
         reward=reward,
         next_state=next_state,
         gamma=gamma,
+        reward_features=dish[None],
+        reward_feature_names=("dish",),
+        reward_weights=torch.ones(1, dtype=reward.dtype),
         name=f"chefworld-{N}x{M}",
         action_h_names=action_names,
         action_r_names=action_names,

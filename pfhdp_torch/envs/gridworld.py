@@ -25,6 +25,14 @@ This module fixes one reading of it (docs/model.md §3):
   is ``r(s, a_H, a_R; θ) = ρ(x_H'; θ) + ρ(x_R'; θ)``, evaluated at the positions
   *after* the move (the reward for stepping onto a cell). Deterministic, no terminal
   states.
+* **Reward features** (:meth:`~pfhdp_torch.game.CIRLGame.with_reward_weights`): one per
+  feature point, ``"feature.<f>"`` for f = 0 … F − 1, each of weight 1:
+
+      φ_f(s, a_H, a_R; θ) = θ_f · (κ_f(x_H') + κ_f(x_R')),
+      κ_f(x) = [x = c_f] at a feature cell x, exp(−‖x − c_f‖² / 2σ²) elsewhere,
+
+  so that r = Σ_f φ_f. A weight w_f scales what feature point f is worth to H (the sign
+  stays θ's). Memory: F times the reward tensor.
 
 Paper sizes (Size, F): (5, 3), (7, 4), (9, 5), all with σ = 1.
 """
@@ -75,6 +83,17 @@ def _feature_map(
     return rho
 
 
+def _kernel(coords: torch.Tensor, feature_cells: torch.Tensor, sigma: float,
+            dtype: torch.dtype) -> torch.Tensor:
+    """κ_f(x) of the module docstring, ``[cell, feature]``: the Gaussian kernel, replaced by
+    the indicator [x = c_f] on the feature cells (so that ρ(x; θ) = Σ_f θ_f κ_f(x))."""
+    xy = coords.to(dtype)
+    d2 = ((xy[:, None, :] - xy[feature_cells][None, :, :]) ** 2).sum(-1)  # [cell, feature]
+    kernel = torch.exp(-d2 / (2 * sigma**2))
+    kernel[feature_cells] = torch.eye(feature_cells.shape[0], dtype=dtype)
+    return kernel
+
+
 def make_gridworld(
     *,
     size: int = 5,
@@ -93,7 +112,8 @@ def make_gridworld(
         gamma: discount γ ∈ [0, 1).
 
     Returns:
-        A deterministic game with Size⁴ states, 5 actions per agent and 2^F thetas;
+        A deterministic game with Size⁴ states, 5 actions per agent, 2^F thetas and F
+        reward features ``"feature.<f>"`` (weight 1 each, module docstring);
         ``theta_features`` is ``[theta, feature]`` (θ itself). ``meta`` holds
         ``"env_id"``, ``"params"``, ``"feature_cells"`` (``[feature]`` long),
         ``"feature_coords"`` (``[feature, 2]`` long, (row, col)) and ``"rho"``
@@ -140,6 +160,10 @@ def make_gridworld(
     next_state = next_h[:, :, None] * C + next_r[:, None, :]  # [state, action_h, action_r]
     # r = ρ(x_H'; θ) + ρ(x_R'; θ): [state, action_h, action_r, theta].
     reward = rho[next_h][:, :, None, :] + rho[next_r][:, None, :, :]
+    # φ_f = θ_f (κ_f(x_H') + κ_f(x_R')): [feature, state, action_h, action_r, theta]
+    kappa = _kernel(coords, feature_cells, sigma, reward.dtype).T  # [feature, cell]
+    both = kappa[:, next_h][:, :, :, None] + kappa[:, next_r][:, :, None, :]
+    features = both[..., None] * thetas.T[:, None, None, None, :]
 
     initial = torch.zeros(S, dtype=reward.dtype)
     initial[centre * C + centre] = 1.0
@@ -152,6 +176,9 @@ def make_gridworld(
         initial=initial,
         gamma=gamma,
         theta_features=thetas,
+        reward_features=features,
+        reward_feature_names=tuple(f"feature.{f}" for f in range(num_features)),
+        reward_weights=torch.ones(num_features, dtype=reward.dtype),
         name=f"gridworld-{size}x{size}-f{num_features}",
         action_h_names=ACTION_NAMES,
         action_r_names=ACTION_NAMES,

@@ -6,8 +6,9 @@ the person's rationality β needs no belief tracker (docs/datasets.md). This mod
 fixes one reading of a maze:
 
 * **Layout.** Rows of characters, row 0 on top: ``#`` a wall, ``.`` or a space a free
-  cell, ``G`` a goal, ``S`` a start (free). Or a 2-D array (nonzero / ``True`` = wall)
-  with ``goals`` and ``starts`` given as ``(row, col)`` pairs.
+  cell, ``G`` a goal, ``S`` a start (free), a lowercase letter ``a`` … ``z`` a free cell
+  of that *tile type*. Or a 2-D array (nonzero / ``True`` = wall, no tile types) with
+  ``goals`` and ``starts`` given as ``(row, col)`` pairs.
 * **State.** One per non-wall cell, in row-major order: ``meta["cells"][state] =
   (row, col)`` and ``meta["state_of"][row, col] = state`` (−1 at walls).
 * **Actions** of the person: 0 ``"left"`` (col − 1), 1 ``"right"`` (col + 1), 2 ``"up"``
@@ -18,7 +19,28 @@ fixes one reading of a maze:
   drawn move among the *other* actions (each ``slip / (A − 1)``); ``slip = 0`` gives a
   deterministic game (K = 1 successor), otherwise K = A successors in the sparse form.
 * **Reward.** ``−step_cost`` per step taken from a non-goal cell, plus ``goal_reward``
-  when the step enters a goal; goals are terminal (absorbing, zero reward after).
+  when the step enters a goal, minus ``tile_costs[x]`` when the step enters a cell of
+  tile type x (a move that leaves the person in place enters nothing); goals are
+  terminal (absorbing, zero reward after). With ``slip`` the reward is its expectation
+  over the successors.
+* **Θ** is one preference (``"goal"``) unless ``theta_tiles`` lists tile types whose
+  cost is unknown: then θ says which of them are costly, |Θ| = 2^n for n types, in
+  ``itertools.product((safe, costly), repeat=n)`` order (θ index k makes type i costly iff
+  bit n − 1 − i of k is set: θ 0 ``"none"``, θ 2^n − 1 every one); θ's name lists its
+  costly types joined by ``+`` (``"a+c"``), ``theta_features[θ]`` its 0/1 bits, the
+  prior is uniform. A step entering a costly type pays ``costly_tile_cost`` (one shared
+  weight) on top of that type's own ``tile_costs`` entry.
+* **Reward features** (:meth:`~pfhdp_torch.game.CIRLGame.with_reward_weights`; weights
+  are the magnitudes above, features carry the sign), in this order:
+
+      step_cost          φ = −1 on every step from a non-goal cell
+      goal_reward        φ = +P(the step enters a goal)
+      tile_cost.<x>      φ = −P(the step enters a cell of type x), one per type of the
+                         layout (weight tile_costs[x], 0 when not given)
+      costly_tile        φ = −P(the step enters a cell of a type costly under θ), only
+                         with theta_tiles (weight costly_tile_cost)
+
+  so r = Σ_k w_k φ_k; a model file's ``[reward]`` section sets the weights by name.
 * **P0.** Uniform over the start cells; without starts, uniform over every free
   non-goal cell.
 
@@ -30,19 +52,20 @@ The transition is built in sparse successor form: memory is O(S · A), never O(S
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 
 from ..game import CIRLGame
 
-__all__ = ["ACTION_NAMES", "ENV_ID", "boltzmann_walks", "make_maze", "parse_layout",
-           "random_layout"]
+__all__ = ["ACTION_NAMES", "ENV_ID", "boltzmann_walks", "layout_tiles", "make_maze",
+           "parse_layout", "random_layout"]
 
 ENV_ID = "maze-v0"
 ACTION_NAMES = ("left", "right", "up", "down", "stay")
 _MOVES = torch.tensor([[0, -1], [0, 1], [-1, 0], [1, 0], [0, 0]])  # (Δrow, Δcol) per action
 _FREE, _WALL, _GOAL, _START = ".", "#", "G", "S"
+_TILES = "abcdefghijklmnopqrstuvwxyz"
 
 
 def _pairs(name: str, value, rows: int, cols: int) -> list[tuple[int, int]]:
@@ -104,10 +127,33 @@ def parse_layout(layout) -> tuple[torch.Tensor, list[tuple[int, int]], list[tupl
                 goals.append((r, c))
             elif ch == _START:
                 starts.append((r, c))
-            elif ch not in (_FREE, " "):
+            elif ch not in (_FREE, " ") and ch not in _TILES:
                 raise ValueError(f"layout row {r}, column {c}: unknown character {ch!r} "
-                                 "(use '#' wall, '.' free, 'G' goal, 'S' start)")
+                                 "(use '#' wall, '.' free, 'G' goal, 'S' start, a-z a tile "
+                                 "type)")
     return wall, goals, starts
+
+
+def layout_tiles(layout) -> torch.Tensor:
+    """The tile type of every cell of a layout, ``[row, col]`` long: the letter's index
+    (``a`` = 0 … ``z`` = 25), −1 on cells without a type (and everywhere for an array
+    layout). The layout is read as :func:`parse_layout` reads it."""
+    wall = parse_layout(layout)[0]
+    tiles = torch.full(wall.shape, -1, dtype=torch.long)
+    if isinstance(layout, str):
+        rows = layout.splitlines()
+        while rows and not rows[0].strip():
+            rows.pop(0)
+    elif isinstance(layout, torch.Tensor) or (
+            isinstance(layout, Sequence) and layout and not isinstance(layout[0], str)):
+        return tiles
+    else:
+        rows = list(layout)
+    for r in range(wall.shape[0]):
+        for c, ch in enumerate(rows[r]):
+            if ch in _TILES:
+                tiles[r, c] = _TILES.index(ch)
+    return tiles
 
 
 def make_maze(
@@ -120,6 +166,9 @@ def make_maze(
     slip: float = 0.0,
     allow_stay: bool = False,
     gamma: float = 1.0,
+    tile_costs: Mapping[str, float] | None = None,
+    theta_tiles: Sequence[str] | None = None,
+    costly_tile_cost: float = 1.0,
     name: str | None = None,
 ) -> CIRLGame:
     """Build a maze as a :class:`~pfhdp_torch.game.CIRLGame` with a no-op robot.
@@ -133,14 +182,23 @@ def make_maze(
         slip: probability ∈ [0, 1) that a move is replaced by another action (uniform).
         allow_stay: add a fifth action ``"stay"``.
         gamma: discount γ ∈ [0, 1] (γ = 1 is fine: every cell reaches a goal).
+        tile_costs: ``{letter: cost ≥ 0}``, the cost paid by a step entering a cell of
+            that tile type (types of the layout left out cost 0).
+        theta_tiles: tile types whose cost θ decides (module docstring): |Θ| = 2^n.
+        costly_tile_cost: the cost ≥ 0 of entering a type that θ makes costly (the weight
+            of the feature ``"costly_tile"``).
         name: the game's name (default ``maze-<rows>x<cols>``).
     Returns:
-        A game with one state per non-wall cell, 4 (or 5) human actions, 1 robot action
-        and 1 preference; ``meta`` holds ``"env_id"``, ``"params"``, ``"cells"``
+        A game with one state per non-wall cell, 4 (or 5) human actions, 1 robot action,
+        1 preference (2^n with ``theta_tiles``) and the reward features of the module
+        docstring; ``meta`` holds ``"env_id"``, ``"params"``, ``"cells"``
         (``[state, 2]`` (row, col)), ``"state_of"`` (``[row, col]``, −1 at walls),
-        ``"goals"`` and ``"starts"`` (``[n, 2]``).
+        ``"goals"`` and ``"starts"`` (``[n, 2]``), ``"tile_types"`` (the letters of the
+        layout, sorted) and ``"tiles"`` (``[state]``, the index of a state's type in
+        ``tile_types``, −1 for none).
     Raises:
-        ValueError: a bad layout, cell, cost or slip; a free cell that cannot reach a goal.
+        ValueError: a bad layout, cell, cost or slip; a tile letter the layout does not
+            hold; a free cell that cannot reach a goal.
     """
     wall, g0, s0 = parse_layout(layout)
     R, C = wall.shape
@@ -162,6 +220,10 @@ def make_maze(
         raise ValueError(f"slip must be a probability in [0, 1), got {slip!r}")
     if not isinstance(allow_stay, bool):
         raise ValueError(f"allow_stay must be true or false, got {allow_stay!r}")
+    letter_grid = layout_tiles(layout)  # [row, col]: letter index, −1 none
+    types = tuple(_TILES[i] for i in sorted(set(letter_grid[letter_grid >= 0].tolist())))
+    costs = _check_tiles(tile_costs, theta_tiles, costly_tile_cost, types)
+    theta_types = tuple(theta_tiles or ())
 
     free = ~wall
     state_of = torch.full((R, C), -1, dtype=torch.long)
@@ -199,8 +261,6 @@ def make_maze(
                          "or open a path")
 
     dtype = torch.get_default_dtype()
-    # r(s, a) = −c + goal_reward · [the move enters a goal]; zero at goals (terminal)
-    enters = is_goal[dest] & ~is_goal[:, None]
     if slip > 0:
         # successor k is the cell reached by action k: p = 1 − slip for the intended
         # action, slip / (A − 1) for each other one
@@ -208,14 +268,44 @@ def make_maze(
         prob = torch.full((A, A), slip / (A - 1), dtype=dtype)
         prob.fill_diagonal_(1 - slip)
         prob = prob.expand(S, A, A)
-        bonus = (prob * enters[:, None, :].to(dtype)).sum(-1)  # expected goal reward
+        slip_prob = prob  # [state, action_h, k]
+
+        def expect(event):  # P(event) of each (s, a_H) under the slip, [state, action_h]
+            return (slip_prob * event[:, None, :].to(dtype)).sum(-1)
+
         nxt, prob = nxt[:, :, None, :], prob[:, :, None, :]
     else:
         nxt = dest[:, :, None, None]  # [state, action_h, action_r, 1]
         prob = torch.ones(S, A, 1, 1, dtype=dtype)
-        bonus = enters.to(dtype)
-    reward = -float(step_cost) + float(goal_reward) * bonus  # [state, action_h]
-    reward = reward.masked_fill(is_goal[:, None], 0.0)[:, :, None, None]
+
+        def expect(event):
+            return event.to(dtype)
+
+    # reward features [feature, state, action_h, theta], zero at goals (terminal)
+    moved = dest != torch.arange(S)[:, None]  # [state, action]: the step enters a cell
+    tile = letter_grid[cells[:, 0], cells[:, 1]]  # [state] letter index, −1 none
+    names = ["step_cost", "goal_reward"]
+    weights = [float(step_cost), float(goal_reward)]
+    phi = [torch.full((S, A), -1.0, dtype=dtype), expect(is_goal[dest] & ~is_goal[:, None])]
+    enters_type = {}
+    for x in types:
+        enters_type[x] = expect(moved & (tile[dest] == _TILES.index(x)))
+        names.append(f"tile_cost.{x}")
+        weights.append(costs.get(x, 0.0))
+        phi.append(-enters_type[x])
+    n = len(theta_types)
+    bits = ((torch.arange(2**n)[:, None] >> torch.arange(n - 1, -1, -1)) & 1).to(dtype)
+    phi = torch.stack(phi)[..., None].expand(-1, -1, -1, 2**n)  # [feature, S, A, Θ]
+    if n:
+        costly = torch.stack([enters_type[x] for x in theta_types], -1)  # [S, A, n]
+        phi = torch.cat([phi, -(costly @ bits.T)[None]])  # P(enter a costly type | θ)
+        names.append("costly_tile")
+        weights.append(float(costly_tile_cost))
+    phi = phi.masked_fill(is_goal[None, :, None, None], 0.0)
+    reward = torch.zeros(S, A, 2**n, dtype=dtype)
+    for w, f in zip(weights, phi):  # r = Σ_k w_k φ_k, term by term in feature order
+        reward = reward + w * f
+    reward = reward.masked_fill(is_goal[:, None, None], 0.0)[:, :, None, :]
     initial = torch.zeros(S, dtype=dtype)
     if starts_l:
         for r, c in starts_l:
@@ -233,22 +323,69 @@ def make_maze(
         reward=reward.contiguous(),
         terminal=is_goal,
         initial=initial,
-        prior=torch.ones(1, dtype=dtype),
+        prior=torch.full((2**n,), 1.0 / 2**n, dtype=dtype),
         gamma=float(gamma),
-        theta_features=torch.ones(1, 1, dtype=dtype),
+        theta_features=bits if n else torch.ones(1, 1, dtype=dtype),
         name=name or f"maze-{R}x{C}",
         action_h_names=ACTION_NAMES[:A],
         action_r_names=("noop",),
-        theta_names=("goal",),
+        theta_names=(tuple("+".join(x for x, b in zip(theta_types, row) if b) or "none"
+                           for row in bits.tolist()) if n else ("goal",)),
+        reward_features=phi[:, :, :, None, :].contiguous(),
+        reward_feature_names=tuple(names),
+        reward_weights=torch.tensor(weights, dtype=dtype),
         meta=dict(
             env_id=ENV_ID,
             params=dict(step_cost=float(step_cost), goal_reward=float(goal_reward),
-                        slip=float(slip), allow_stay=allow_stay, gamma=float(gamma)),
+                        slip=float(slip), allow_stay=allow_stay, gamma=float(gamma),
+                        tile_costs=dict(costs), theta_tiles=list(theta_types),
+                        costly_tile_cost=float(costly_tile_cost)),
             cells=cells, state_of=state_of,
             goals=torch.tensor(goals_l, dtype=torch.long).view(-1, 2),
             starts=torch.tensor(starts_l, dtype=torch.long).view(-1, 2),
+            tile_types=types,
+            tiles=torch.tensor([types.index(_TILES[i]) if i >= 0 else -1
+                                for i in tile.tolist()], dtype=torch.long),
         ),
     )
+
+
+def _number(key: str, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v or abs(v) == float(
+            "inf") or v < 0:
+        raise ValueError(f"{key} must be a finite number ≥ 0, got {v!r}")
+    return float(v)
+
+
+def _check_tiles(tile_costs, theta_tiles, costly_tile_cost, types: tuple[str, ...]
+                 ) -> dict[str, float]:
+    """Validate the tile arguments of :func:`make_maze` against the layout's ``types``;
+    returns the costs as ``{letter: float}``."""
+    where = "the layout holds no tile types" if not types else (
+        f"the layout's tile types are {', '.join(types)}")
+    if tile_costs is None:
+        tile_costs = {}
+    if not isinstance(tile_costs, Mapping):
+        raise ValueError(f"tile_costs must be a table {{letter: cost}}, got {tile_costs!r}")
+    costs = {}
+    for x, v in tile_costs.items():
+        if x not in types:
+            raise ValueError(f"tile_costs: tile type {x!r} is not in the layout ({where})")
+        costs[x] = _number(f"tile_costs[{x!r}]", v)
+    _number("costly_tile_cost", costly_tile_cost)
+    if theta_tiles is None:
+        return costs
+    if isinstance(theta_tiles, str) or not isinstance(theta_tiles, Sequence):
+        raise ValueError(f"theta_tiles must be a list of tile letters, got {theta_tiles!r}")
+    for i, x in enumerate(theta_tiles):
+        if x not in types:
+            raise ValueError(f"theta_tiles[{i}] = {x!r} is not a tile type of the layout "
+                             f"({where})")
+        if list(theta_tiles).count(x) > 1:
+            raise ValueError(f"theta_tiles lists {x!r} twice")
+    if len(theta_tiles) > 10:
+        raise ValueError(f"theta_tiles has {len(theta_tiles)} types; at most 10 (2^10 thetas)")
+    return costs
 
 
 def random_layout(rows: int, cols: int, *, seed: int = 0, wall_fraction: float = 0.25

@@ -184,7 +184,7 @@ class GameCache:
         self._games: OrderedDict[str, tuple[CIRLGame, torch.Tensor]] = OrderedDict()
 
     def get(self, cfg: ModelConfig) -> tuple[CIRLGame, torch.Tensor]:
-        key = json.dumps([cfg.name, cfg.game], sort_keys=True)
+        key = json.dumps([cfg.name, cfg.game, cfg.reward], sort_keys=True)
         hit = self._games.get(key)
         if hit is None:
             game = cfg.build_game(device=self.device)
@@ -564,7 +564,7 @@ def estimate_units(units: Iterable[tuple[Unit, ModelConfig, dict[str, str]]], se
 
     est, games = Estimate(), {}
     for u, cfg, label in units:
-        key = json.dumps([cfg.name, cfg.game], sort_keys=True)
+        key = json.dumps([cfg.name, cfg.game, cfg.reward], sort_keys=True)
         if key not in games:
             check_game(cfg, force=force, where=where)
             games[key] = cfg.build_game()
