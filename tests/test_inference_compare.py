@@ -230,6 +230,7 @@ def _fake_idata(elpd_like, groups, tracker=None):
     trace (a small spread over draws) and a ``trace_condition`` coordinate."""
     import numpy as np
     import xarray as xr
+
     from pfhdp_torch.inference.compare import _arviz
 
     az = _arviz()
@@ -255,6 +256,7 @@ def test_pair_matches_arviz_and_groups_add_up():
     its Welch s.e. are the textbook formulas computed here by hand; the tracker's MC sd
     of a difference combines both fits' sd over seeds."""
     import numpy as np
+
     from pfhdp_torch.inference.compare import compare_idata, compare_pair
 
     rng = np.random.default_rng(1)

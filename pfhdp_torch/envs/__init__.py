@@ -1,6 +1,7 @@
 """The paper's environments (paper, "Experiments → Environments"; docs/model.md §3).
 
-ChefWorld, GridWorld and mazes built from a layout (:func:`make_maze`) as
+ChefWorld, GridWorld and mazes built from a layout (:func:`make_maze`), and any
+robot-free game with a learner who guesses θ (:func:`observer_game`), as
 :class:`~pfhdp_torch.game.CIRLGame` tensors for the planners, built by versioned ids
 through :func:`make_game`, and any game as a PettingZoo ``ParallelEnv`` through
 :class:`CIRLParallelEnv`.
@@ -15,9 +16,10 @@ from ..game import CIRLGame
 from .chefworld import make_chefworld
 from .gridworld import make_gridworld
 from .maze import make_maze
+from .observer import observer_game
 
 __all__ = ["ENV_IDS", "CIRLParallelEnv", "make_chefworld", "make_game", "make_gridworld",
-           "make_maze"]
+           "make_maze", "observer_game"]
 
 _REGISTRY: dict[str, Callable[..., CIRLGame]] = {
     "chefworld-v0": make_chefworld,

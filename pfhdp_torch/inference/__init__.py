@@ -32,6 +32,7 @@ _LAZY = {
     "BetaModel": "model", "TrackerSettings": "model", "human_log_lik": "model",
     "PackedTraces": "traces", "Trace": "traces", "TraceSet": "traces",
     "read_traces": "traces", "traces_from_result": "traces", "write_traces": "traces",
+    "replay_robot_actions": "replay",
 }
 
 
@@ -71,6 +72,7 @@ __all__ = [
     "human_log_lik",
     "load_dataset",
     "read_traces",
+    "replay_robot_actions",
     "trace_log_likelihood",
     "traces_from_result",
     "write_traces",

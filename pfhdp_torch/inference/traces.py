@@ -16,6 +16,7 @@ episodes into traces (``pfhdp simulate --traces FILE``).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -72,6 +73,9 @@ class Trace:
         robot: robot settings (keys of :data:`ROBOT_KEYS`).
         tracker: the human's tracker settings (keys of :data:`TRACKER_KEYS`).
         meta: anything else (e.g. the simulation seed).
+        robot_actions: ``"recorded"`` (a_R from the file), ``"replayed"`` (the file left
+            a_R out and it was replayed from the robot's policy,
+            :func:`~.replay.replay_robot_actions`).
     """
 
     trace_id: str
@@ -86,6 +90,7 @@ class Trace:
     robot: dict = field(default_factory=dict)
     tracker: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    robot_actions: str = "recorded"
 
     @property
     def num_steps(self) -> int:
@@ -157,6 +162,7 @@ class TraceSet:
         self.games = {k: g for k, g in games.items() if k in used} if used else dict(games)
         self.game_keys = game_keys
         self.source = source
+        self.notes: list[str] = []  # what the reader did beyond reading (replays)
 
     def __len__(self) -> int:
         return len(self.traces)
@@ -324,6 +330,7 @@ class _Row:
     action_h: int
     reward: float | None
     belief_r: list[float] | None
+    no_action_r: bool = False  # the row leaves a_R out (``action_r`` then holds 0)
 
 
 class _Rows:
@@ -331,7 +338,7 @@ class _Rows:
     would cost more than the rest of the reading); ``rows[i]`` is a :class:`_Row` for
     messages."""
 
-    __slots__ = ("belief", "ints", "line", "reward", "trace")
+    __slots__ = ("belief", "ints", "line", "no_action_r", "reward", "trace")
 
     def __init__(self):
         self.line: list[int] = []
@@ -339,6 +346,7 @@ class _Rows:
         self.ints: list = []  # flat (step, state, action_r, action_h) per row, int or str
         self.reward: dict[int, float] = {}  # row → reward, where given
         self.belief: dict[int, list[float]] = {}  # row → b_R, where given
+        self.no_action_r: set[int] = set()  # rows that leave a_R out
 
     def add(self, row: _Row) -> None:
         i = len(self.line)
@@ -349,6 +357,8 @@ class _Rows:
             self.reward[i] = row.reward
         if row.belief_r is not None:
             self.belief[i] = row.belief_r
+        if row.no_action_r:
+            self.no_action_r.add(i)
 
     def __len__(self) -> int:
         return len(self.line)
@@ -356,7 +366,7 @@ class _Rows:
     def __getitem__(self, i: int) -> _Row:
         st, s, ar, ah = (int(x) for x in self.ints[4 * i: 4 * i + 4])
         return _Row(self.line[i], self.trace[i], st, s, ar, ah, self.reward.get(i),
-                    self.belief.get(i))
+                    self.belief.get(i), i in self.no_action_r)
 
     def columns(self) -> torch.Tensor:
         """``[row, (state, action_r, action_h, step)]`` long."""
@@ -413,11 +423,17 @@ def _parse_belief(v, *, csv_text: bool):
 def _parse_step(rec: dict, line: int, problems: _Problems, *, csv_text: bool) -> _Row | None:
     ok = True
     vals = {}
+    no_action_r = False
     for key in _STEP_KEYS:
         v = rec.get(key)
+        if key == "action_r" and (v is None or (csv_text and v == "")):
+            # left out: allowed on games whose transitions ignore a_R (checked with the
+            # game); replayed from the robot's policy after validation
+            vals[key], no_action_r = 0, True
+            continue
         if v is None or (csv_text and v == ""):
             problems.add(line, key, "missing (every step needs trace, step, state, "
-                         "action_r, action_h)")
+                         "action_h, and action_r unless the robot's actions are replayed)")
             ok = False
             continue
         if key == "trace":
@@ -458,7 +474,7 @@ def _parse_step(rec: dict, line: int, problems: _Problems, *, csv_text: bool) ->
         belief = None
     if not ok:
         return None
-    return _Row(line=line, reward=reward, belief_r=belief, **vals)
+    return _Row(line=line, reward=reward, belief_r=belief, no_action_r=no_action_r, **vals)
 
 
 def _meta_value(key: str, v, line: int, problems: _Problems, *, csv_text: bool):
@@ -718,6 +734,13 @@ def _check_meta(tid: str, meta: _Meta, TH: int | None, problems: _Problems,
     return theta
 
 
+def transitions_ignore_robot(game: CIRLGame) -> bool:
+    """Whether T(s' | s, a_H, a_R) is the same for every a_R (e.g. an observer game, whose
+    robot only guesses θ): then a trace may leave a_R out and have it replayed."""
+    ns, p = game.next_state, game.next_prob
+    return bool((ns == ns[:, :, :1]).all() and (p == p[:, :, :1]).all())
+
+
 def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | None,
                    order: torch.Tensor, lengths: torch.Tensor, thetas: list[int | None],
                    game: CIRLGame, problems: _Problems) -> None:
@@ -739,6 +762,11 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
     first[starts] = True
     st, ar, ah, step = cols_all[order].unbind(-1)
     ok_s, ok_h, ok_r = (st >= 0) & (st < S), (ah >= 0) & (ah < AH), (ar >= 0) & (ar < AR)
+    # rows that leave a_R out (it holds 0 there): only where T ignores the robot's action
+    no_r = torch.zeros(n, dtype=torch.bool)
+    if rows.no_action_r:
+        no_r = torch.tensor([i in rows.no_action_r for i in order_l], dtype=torch.bool)
+    bad_no_r = no_r & (not transitions_ignore_robot(game))
     prev = torch.roll(torch.arange(n), 1)  # row before (meaningful where not first)
     expected = torch.where(first, 0, step[prev] + 1)
     bad_step = step != expected
@@ -755,7 +783,7 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
     bad_b = torch.zeros(n, dtype=torch.bool)
     if rewards is not None:
         got = rewards[order]  # [n], NaN where the row has none
-        ci = (~got.isnan() & (th >= 0) & in_range).nonzero().flatten()
+        ci = (~got.isnan() & (th >= 0) & in_range & ~no_r).nonzero().flatten()
         if len(ci):
             ci = ci[~game.terminal[st[ci]]]
             want = game.reward[st[ci], ah[ci], ar[ci], th[ci]].double()
@@ -766,9 +794,14 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
             if b is not None and (len(b) != TH or min(b, default=0) < 0
                                   or abs(sum(b) - 1) > 1e-4):
                 bad_b[j] = True
-    bad = ~in_range | bad_step | bad_p0 | bad_t | bad_rw | bad_b
+    bad = ~in_range | bad_step | bad_p0 | bad_t | bad_rw | bad_b | bad_no_r
     for j in bad.nonzero().flatten().tolist():
         r = rows[order_l[j]]
+        if bad_no_r[j]:
+            problems.add(r.line, "action_r", "missing: a_R may be left out only on games "
+                         "whose transitions do not depend on the robot's action (an "
+                         "observer game, docs/teaching.md), where it is replayed from the "
+                         "robot's policy")
         if not ok_s[j]:
             problems.add(r.line, "state", f"state = {r.state} is not a state of the game "
                          f"(0..{S - 1})")
@@ -875,6 +908,16 @@ def _validate(rows: _Rows, metas: dict, resolve, problems: _Problems,
         ks = (game_of == gi).nonzero().flatten()
         _validate_rows(rows, cols, rw, order[game_of_row == gi], counts[ks],
                        [thetas[k] for k in ks.tolist()], game, problems)
+    n_no_r = torch.zeros(len(tids), dtype=torch.long)
+    if rows.no_action_r:  # a trace records a_R at every step or at none
+        no_r = torch.zeros(len(rows), dtype=torch.long)
+        no_r[list(rows.no_action_r)] = 1
+        n_no_r.index_add_(0, code, no_r)
+        for k in ((n_no_r > 0) & (n_no_r < counts)).nonzero().flatten().tolist():
+            problems.add(rows.line[first_row[k]], "action_r",
+                         f"trace {tids[k]!r} records a_R at {int(counts[k] - n_no_r[k])} of "
+                         f"its {int(counts[k])} steps: give it at every step or at none "
+                         "(then it is replayed from the robot's policy)")
     if problems:
         return []
     by_field = cols[order].T[:3].contiguous()  # [3, row]
@@ -902,8 +945,11 @@ def _validate(rows: _Rows, metas: dict, resolve, problems: _Problems,
         if n_b is not None and int(n_b[k]) == counts_l[k]:
             tr_b = torch.tensor([rows.belief[i] for i in order_l[start:end]],
                                 dtype=game.dtype)
-        out.append((_build_trace(tid, by_field[:, start:end], tr_rw, tr_b,
-                                 metas.get(tid, _Meta()), thetas[k]), key_list[k]))
+        tr = _build_trace(tid, by_field[:, start:end], tr_rw, tr_b, metas.get(tid, _Meta()),
+                          thetas[k])
+        if int(n_no_r[k]):
+            tr = dataclasses.replace(tr, robot_actions="missing")
+        out.append((tr, key_list[k]))
         start = end
     return out
 
@@ -981,7 +1027,7 @@ def _read_file(path: Path, fmt: str | None, problems: _Problems):
 
 
 def read_traces(path, game: CIRLGame | None = None, *, model_name: str | None = None,
-                models=None, format: str | None = None) -> TraceSet:
+                models=None, format: str | None = None, robot=None) -> TraceSet:
     """Read and validate trace files (JSON Lines or CSV, see ``docs/traces.md``).
 
     Args:
@@ -994,8 +1040,13 @@ def read_traces(path, game: CIRLGame | None = None, *, model_name: str | None = 
             must then name its model.
         model_name: the model the fit uses; a trace recorded on another model is an error.
         format: ``"jsonl"`` or ``"csv"`` to override the suffix.
+        robot: the robot whose actions to replay (:func:`~.replay.replay_robot_actions`)
+            for traces that leave ``action_r`` out — allowed only on games whose
+            transitions ignore a_R, such as observer games; a robot, or per game key a
+            mapping / callable. Without it such traces are an error.
     Returns:
-        a :class:`TraceSet` (``games`` keyed by model name when ``models`` is given).
+        a :class:`TraceSet` (``games`` keyed by model name when ``models`` is given);
+        its ``notes`` say what was replayed.
     Raises:
         TraceFileError: naming file, line and field of the first problems in every file
             (nothing is loaded then).
@@ -1058,9 +1109,23 @@ def read_traces(path, game: CIRLGame | None = None, *, model_name: str | None = 
     source = str(paths[0]) if len(paths) == 1 else [str(p) for p in paths]
     traces = [t for t, _ in loaded]
     if game is not None:
-        return TraceSet(traces, game, source=source)
-    games = {k: cache[k][1] for k in dict.fromkeys(k for _, k in loaded)}
-    return TraceSet(traces, games=games, game_keys=[k for _, k in loaded], source=source)
+        out = TraceSet(traces, game, source=source)
+    else:
+        games = {k: cache[k][1] for k in dict.fromkeys(k for _, k in loaded)}
+        out = TraceSet(traces, games=games, game_keys=[k for _, k in loaded], source=source)
+    missing = [t.trace_id for t in traces if t.robot_actions == "missing"]
+    if missing:
+        if robot is None:
+            raise TraceFileError(
+                f"{source}: {len(missing)} traces record no robot actions (e.g. "
+                f"{missing[0]!r}); they can be read only with the robot whose actions to "
+                "replay (read_traces(..., robot=...); the command line uses the model "
+                "file's robot)")
+        from .replay import replay_robot_actions
+
+        out, notes = replay_robot_actions(out, robot)
+        out.notes = notes
+    return out
 
 
 # =================================================================== writing
