@@ -195,3 +195,52 @@ def test_replay_uses_the_robots_belief_update(tmp_path):
     a = read_traces(path, game, robot=robot)
     b = read_traces(path, game, robot=other)
     assert any(not torch.equal(x.actions_r, y.actions_r) for x, y in zip(a, b))
+
+
+# ------------------------------------------------- depth 2: the robot-inert recursion
+def test_robot_inert_is_detected_exactly_where_it_holds():
+    g = observer_game(_maze())
+    assert BeliefSpacePlanner(g, depth=2).robot_inert
+    from pfhdp_torch.config import load_model
+
+    chef = load_model("chefworld-4x3").build_game()
+    assert not BeliefSpacePlanner(chef, depth=2).robot_inert
+    # a reward that couples the guess with the move is not separable
+    r = g.reward.clone()
+    r[1, 0, 2, 0] += 0.5
+    coupled = type(g).from_tensors(reward=r, next_state=g.next_state, next_prob=g.next_prob,
+                                   terminal=g.terminal, initial=g.initial, prior=g.prior,
+                                   gamma=g.gamma)
+    assert not BeliefSpacePlanner(coupled, depth=2).robot_inert
+
+
+def test_depth_two_on_an_observer_game_equals_the_full_recursion_and_the_naive_one():
+    """The robot-inert depth-2 recursion against the recursion over every a_R (the same
+    planner with the shortcut off) at every live state and random beliefs, and against
+    the naive recursion of tests/reference at two (state, belief) pairs."""
+    g = observer_game(_maze(), cost=2.0)
+    lam, beta = 4.0, 1.5
+    fast = BeliefSpacePlanner(g, depth=2, soft_rationality=lam)
+    slow = BeliefSpacePlanner(g, depth=2, soft_rationality=lam)
+    slow._robot_inert = False
+    live = (~g.terminal).nonzero().flatten()
+    gen = torch.Generator().manual_seed(1)
+    b = torch.rand(len(live), 3, g.num_thetas, generator=gen, dtype=F64)
+    b = b / b.sum(-1, keepdim=True)
+    a, c = fast.evaluate_grouped(live, b, beta), slow.evaluate_grouped(live, b, beta)
+    assert fast.robot_inert
+    for x, y in zip(a, c):
+        torch.testing.assert_close(x, y, rtol=0, atol=1e-10)
+    naive = _naive(g, beta, lam)
+    for s, bb in ((0, (0.4, 0.3, 0.2, 0.1)), (3, (0.1, 0.1, 0.1, 0.7))):
+        out = fast.evaluate(torch.tensor([s]), torch.tensor([bb], dtype=F64), beta)
+        pi = np.array([[[naive.pi_h(2, ah, s, bb, ar, th) for th in range(g.num_thetas)]
+                        for ar in range(g.num_actions_r)] for ah in range(g.num_actions_h)])
+        np.testing.assert_allclose(out.log_pi_h[0].exp().numpy(), pi, atol=1e-10)
+
+
+def test_bench_observer_smoke(capsys):
+    from _bench import run_benchmark
+
+    assert run_benchmark("bench_observer", "--smoke") == 0
+    assert "× depth 1" in capsys.readouterr().out

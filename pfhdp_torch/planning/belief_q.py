@@ -212,8 +212,22 @@ class BeliefSpacePlanner:
         self._leaf_cache: dict[float, _LeafTables] = {}
         self._grad_entry = None  # (β tensor, its tables) within one evaluate_grouped call
         self._has_terminal = bool(game.terminal.any())
+        self._robot_inert = None  # decided on first use (robot_inert)
         # row of W⁰(s', ·) in the flattened [state · action_r, theta] table, per successor
         self._succ_rows = game.next_state * game.num_actions_r  # [S, AH, AR, K]
+
+    @property
+    def robot_inert(self) -> bool:
+        """Whether the robot's action moves nothing the human's policy depends on: T(s' |
+        s, a_H, a_R) is the same for every a_R and r(s, a_H, a_R; θ) = f(s, a_H; θ) +
+        g(s, a_R; θ) (to round-off), as in an observer game whose learner only guesses
+        θ. Then Eq. 1's softmax over a_H sheds g, π_Hᵏ and so b' do not depend on a_R at
+        any level, and the depth-k recursion (k ≥ 2) expands the successors of one a_R
+        instead of all |A_R|: |A_R| times less work, the same numbers to round-off.
+        Decided once per planner (``PFHDP_ROBOT_INERT=0`` turns it off)."""
+        if self._robot_inert is None:
+            self._robot_inert = _is_robot_inert(self.game)
+        return self._robot_inert
 
     @property
     def has_terminal(self) -> bool:
@@ -348,10 +362,17 @@ class BeliefSpacePlanner:
             return self._level_one(state, belief, beta)
         game = self.game
         log_pi_prev = self._level(k - 1, state, belief, beta)[1]
+        # a robot-inert game (T and π_H ignore a_R, :attr:`robot_inert`): one a_R column
+        # stands for all of them below, and the future is broadcast over a_R at the end
+        inert = self.robot_inert
+        if inert:
+            log_pi_prev = log_pi_prev[..., :1, :]
         # Eq. 6 at level k-1 for every (a_H, a_R): b'(θ) ∝ π_H^{k-1}(a_H|s,b,a_R,θ) b(θ)
         b_next = bayes_update(belief[..., None, None, :], log_pi_prev)  # [*G, N, AH, AR, Θ]
         nxt = _take(game.next_state, state)  # [*G, AH, AR, K]
         prob = _take(game.next_prob, state)  # [*G, AH, AR, K]
+        if inert:
+            nxt, prob = nxt[..., :1, :], prob[..., :1, :]
         K = nxt.shape[-1]
         b_succ = b_next.movedim(-4, -2).unsqueeze(-3)  # [*G, AH, AR, 1, N, Θ]
         b_succ = b_succ.expand(*nxt.shape, *b_succ.shape[-2:])  # [*G, AH, AR, K, N, Θ]
@@ -374,6 +395,7 @@ class BeliefSpacePlanner:
             future = v.squeeze(-3)  # deterministic game: p = 1
         else:
             future = (prob[..., None, None] * v).sum(-3)  # [*G, AH, AR, N, Θ]
+        # (robot-inert: future [*G, AH, 1, N, Θ] broadcasts over a_R)
         q = _take(game.reward, state).unsqueeze(-2) + game.gamma * future  # [*G, AH, AR, N, Θ]
         q = q.movedim(-2, -4)  # [*G, N, AH, AR, Θ]
         if self._has_terminal:
@@ -1260,6 +1282,21 @@ class BeliefSpacePlanner:
         # Σ_θ b(θ) W(a_R, θ) (the wide depth-1 path returns it)
         util = out[3] if len(out) > 3 else (w * belief.unsqueeze(-2)).sum(-1)
         return BeliefQ(q=q, log_pi_h=log_pi, w=w, util=util)
+
+
+def _is_robot_inert(game: CIRLGame) -> bool:
+    """:attr:`BeliefSpacePlanner.robot_inert` of a game (``PFHDP_ROBOT_INERT=0``: never)."""
+    import os
+
+    if os.environ.get("PFHDP_ROBOT_INERT", "1") == "0" or game.num_actions_r == 1:
+        return False
+    ns, p = game.next_state, game.next_prob
+    if not (bool((ns == ns[:, :, :1]).all()) and bool((p == p[:, :, :1]).all())):
+        return False
+    r = game.reward.detach()
+    d = r - r[:, :, :1]  # r(·, a_R) − r(·, a_R = 0): must not depend on a_H
+    tol = 8 * torch.finfo(r.dtype).eps * max(float(r.abs().max()), 1.0)
+    return bool(((d - d[:, :1]).abs() <= tol).all())
 
 
 class _FusedWorkspace:
