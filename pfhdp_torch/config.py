@@ -36,6 +36,9 @@ A model file has the sections below; every key is optional except ``game.env``::
     [reward]                                 # weights of the game's named reward features
     dish = 1.0                               # (CIRLGame.reward_feature_names), overriding
                                              # the env's defaults; without it the game's own
+    [observer]                               # a learner who guesses θ (envs/observer.py):
+    cost = 1.0                               # w of the feature observer.cost (0: literal)
+    learner_cost = 1.0                       # what a wrong guess costs the acting learner
 
 A maze (:func:`~pfhdp_torch.envs.make_maze`, docs/datasets.md) is ``env = "maze-v0"``
 with ``layout = ["#####", "#S.G#", "#####"]`` and optional ``step_cost``, ``goal_reward``,
@@ -151,6 +154,24 @@ class RunConfig:
 
 
 @dataclass
+class ObserverConfig:
+    """The ``[observer]`` section: the game becomes an observer game
+    (:func:`~pfhdp_torch.envs.observer_game`) whose learner guesses θ.
+
+    Attributes:
+        cost: w, the weight of the feature ``observer.cost``: what the learner's knowledge
+            is worth to the human (0: a literal demonstrator).
+        learner_cost: the price of a wrong guess in the *acting* learner's own Eq. 4
+            utility (simulation, and replaying a_R for traces without it): > 0 makes it
+            guess its most probable θ whatever w is, as a learner in a teaching
+            experiment does; the human's model of the learner uses w.
+    """
+
+    cost: float = 1.0
+    learner_cost: float = 1.0
+
+
+@dataclass
 class ModelConfig:
     """A loaded model file (see the module docstring for the format)."""
 
@@ -163,6 +184,8 @@ class ModelConfig:
     path: Path | None = None
     #: ``[reward]``: weights by reward-feature name, over the game's own
     reward: dict[str, float] = field(default_factory=dict)
+    #: ``[observer]``: the game with a learner that guesses θ (``None``: the env's game)
+    observer: ObserverConfig | None = None
 
     def build_game(self, dtype: torch.dtype | None = None, *,
                    device: torch.device | str | None = None) -> CIRLGame:
@@ -188,6 +211,14 @@ class ModelConfig:
             raise
         except (GameValidationError, ValueError, TypeError) as exc:
             raise ModelFileError(f"{where}: [game]: {exc}") from exc
+        if self.observer is not None:
+            from .envs.observer import observer_game
+
+            try:
+                game = observer_game(game, cost=self.observer.cost,
+                                     learner_cost=self.observer.learner_cost, name=self.name)
+            except ValueError as exc:
+                raise ModelFileError(f"{where}: [observer]: {exc}") from exc
         if self.reward:
             names = game.reward_feature_names
             if names is None:
@@ -212,6 +243,9 @@ class ModelConfig:
         if self.reward:
             lines += ["", "[reward]"]
             lines += [f"{_toml_value(k)} = {_toml_value(v)}" for k, v in self.reward.items()]
+        if self.observer is not None:
+            lines += ["", "[observer]"]
+            lines += [f"{k} = {_toml_value(v)}" for k, v in asdict(self.observer).items()]
         return "\n".join(lines) + "\n"
 
     @property
@@ -414,7 +448,7 @@ def load_model(model: str | Path) -> ModelConfig:
 def parse_model(data: dict, *, path: Path | None = None, name: str | None = None) -> ModelConfig:
     """Validate a model-file dictionary (as parsed from TOML)."""
     where = str(path) if path else "<model>"
-    allowed = {"name", "game", "reward", *_SECTIONS}
+    allowed = {"name", "game", "reward", "observer", *_SECTIONS}
     for key in data:
         if key not in allowed:
             raise ModelFileError(
@@ -470,7 +504,27 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
     if not isinstance(nm, str):
         raise ModelFileError(f"{where}: name must be a string, got {nm!r}")
     reward = _reward_section(where, data.get("reward", {}))
-    return ModelConfig(name=nm, game=dict(game), path=path, reward=reward, **sections)
+    observer = _observer_section(where, data.get("observer"))
+    return ModelConfig(name=nm, game=dict(game), path=path, reward=reward, observer=observer,
+                       **sections)
+
+
+def _observer_section(where: str, raw) -> ObserverConfig | None:
+    """``[observer]``: ``cost`` (finite) and ``learner_cost`` (> 0)."""
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise ModelFileError(f"{where}: [observer] must be a table")
+    names = {f.name for f in fields(ObserverConfig)}
+    for key in raw:
+        if key not in names:
+            raise ModelFileError(f"{where}: [observer] unknown key {key!r}; expected one of "
+                                 f"{sorted(names)}")
+    ob = ObserverConfig(**raw)
+    ob.cost = _check_number(f"{where}: [observer]", "cost", ob.cost, kind=float)
+    ob.learner_cost = _check_number(f"{where}: [observer]", "learner_cost", ob.learner_cost,
+                                    kind=float, minimum=0, strict=True)
+    return ob
 
 
 def _reward_section(where: str, raw) -> dict[str, float]:

@@ -21,6 +21,7 @@ from .agents import Agents
 from .baselines import BUILDERS as _BASELINES
 from .config import ModelConfig
 from .devices import resolve_device
+from .envs.observer import learner_game
 from .errors import PlanningError
 from .game import CIRLGame
 from .human import BoltzmannHuman
@@ -56,7 +57,15 @@ def _build(cfg: ModelConfig, game: CIRLGame, *, beta: float | None, depth_h: int
     tracker = None
     if tracked:
         tracker = cfg.tracker.build(robot)  # [tracker] of the model file
-    return Agents(game, human, robot, tracker, human_knows_belief=not tracked)
+    acting = robot
+    game_l = learner_game(game)
+    if game_l is not game:  # an observer game: the learner acts on its own price of a guess
+        plan_l = BeliefSpacePlanner(game_l, depth=depth_r, qstar=value_iteration(game_l),
+                                    **opts)
+        acting = BayesianRobot(plan_l, beta_r=beta_r,
+                               soft_rationality=cfg.robot.soft_rationality,
+                               human_model=cfg.robot.human_model)
+    return Agents(game, human, acting, tracker, human_knows_belief=not tracked)
 
 
 ALGOS: dict[str, Callable[..., Agents]] = {

@@ -244,3 +244,40 @@ def test_bench_observer_smoke(capsys):
 
     assert run_benchmark("bench_observer", "--smoke") == 0
     assert "× depth 1" in capsys.readouterr().out
+
+
+def _cfg(cost, **extra):
+    from pfhdp_torch.config import parse_model
+
+    return parse_model({"name": "obs", "game": {"env": "maze-v0", "layout": LAYOUT,
+                                                "theta_tiles": ["a", "b"],
+                                                "costly_tile_cost": 3.0},
+                        "human": {"depth": 1}, "robot": {"soft_rationality": 4.0},
+                        "tracker": {"num_particles": 20, "kappa": 0.0},
+                        "observer": {"cost": cost, **extra}})
+
+
+def test_observer_section_of_a_model_file_and_its_acting_learner():
+    """``[observer]`` builds the observer game (round-tripping through to_toml); the
+    simulated learner of a literal demonstrator (w = 0) still guesses its most probable
+    θ (its own learner_cost), not a tie broken to guess 0."""
+    from pfhdp_torch.config import ModelFileError, parse_model
+    from pfhdp_torch.simulate import build_agents, simulate
+
+    cfg = _cfg(0.0)
+    game = cfg.build_game(dtype=F64)
+    assert game.reward_weight(OBSERVER_FEATURE) == 0.0
+    assert game.num_actions_r == game.num_thetas == 4
+    import tomllib
+
+    again = parse_model(tomllib.loads(cfg.to_toml()))
+    assert again.observer == cfg.observer
+    ag = build_agents(cfg, beta=2.0, game=game)
+    assert ag.robot.game.reward_weight(OBSERVER_FEATURE) == 1.0  # the learner's own price
+    assert ag.tracker.robot.game is game  # her model of it: her w
+    res = simulate(ag, steps=8, seeds=range(6))
+    assert int(res.action_r.max()) > 0
+    with pytest.raises(ModelFileError, match=r"\[observer\]: learner_cost must be a number > 0"):
+        _cfg(1.0, learner_cost=0.0)
+    with pytest.raises(ModelFileError, match=r"\[observer\] unknown key 'costs'"):
+        _cfg(1.0, costs=2)

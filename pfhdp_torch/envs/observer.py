@@ -16,6 +16,11 @@ game (one robot action, e.g. a maze, docs/datasets.md) :func:`observer_game` bui
   learner's knowledge is worth to her. w = 0 is a *literal* demonstrator ("doing"), w > 0
   a *pedagogical* one ("showing"); w is a reward weight, fitted as the parameter
   ``observer.cost`` (``reward.observer.cost``).
+* **The acting learner** plans on its own price of a wrong guess, ``learner_cost``
+  (:func:`learner_game`): it guesses its most probable θ whatever her w, as the learner
+  of a teaching experiment does (at w = 0 the shared reward would make every guess tie).
+  Simulation and the replay of a_R for traces without it use that learner; the human's
+  planning and tracker use her own w.
 
 How this reads against the paper's equations. The learner is the paper's robot: its
 belief b_R is updated from her actions by Eq. 6 and it acts by Eq. 4, i.e. it guesses
@@ -46,14 +51,14 @@ import torch
 
 from ..game import CIRLGame
 
-__all__ = ["OBSERVER_FEATURE", "observer_game"]
+__all__ = ["OBSERVER_FEATURE", "learner_game", "observer_game"]
 
 #: the name of the reward feature that prices the learner's wrong guesses
 OBSERVER_FEATURE = "observer.cost"
 
 
 def observer_game(game: CIRLGame, *, cost: float | torch.Tensor = 1.0,
-                  name: str | None = None) -> CIRLGame:
+                  learner_cost: float = 1.0, name: str | None = None) -> CIRLGame:
     """The CIRL game of ``game`` with a learner that guesses θ (module docstring).
 
     Args:
@@ -62,11 +67,15 @@ def observer_game(game: CIRLGame, *, cost: float | torch.Tensor = 1.0,
             weight 1).
         cost: w, the weight of ``observer.cost`` (≥ 0 is the reading above; a tensor that
             requires grad makes the reward differentiable in it).
+        learner_cost: what a wrong guess costs the *acting* learner (> 0): the learner
+            that acts in simulation and whose actions are replayed plans on
+            :func:`learner_game`, so that it guesses its most probable θ whatever her w
+            (at w = 0 Eq. 4 ties every guess); the human's model of it uses w.
         name: the new game's name (default ``"<game>+observer"``).
     Returns:
         A game with ``[state, action_h, Θ, theta]`` reward, the base game's transitions
         repeated over the guesses, the base features (repeated likewise) plus
-        ``observer.cost``, ``meta["observer"] = {"base": game.name}``.
+        ``observer.cost``, ``meta["observer"] = {"base": game.name, "learner_cost": …}``.
     Raises:
         ValueError: the game has a robot (|A_R| > 1) or a single θ (nothing to learn).
     """
@@ -107,4 +116,15 @@ def observer_game(game: CIRLGame, *, cost: float | torch.Tensor = 1.0,
         action_h_names=game.action_h_names,
         action_r_names=tuple(f"guess:{t}" for t in theta_names),
         theta_names=game.theta_names,
-        meta={**game.meta, "observer": {"base": game.name}}, **extra)
+        meta={**game.meta, "observer": {"base": game.name,
+                                        "learner_cost": float(learner_cost)}}, **extra)
+
+
+def learner_game(game: CIRLGame) -> CIRLGame:
+    """The game the acting learner of an observer game plans on: ``observer.cost`` at
+    the learner's own price ``meta["observer"]["learner_cost"]``; any other game is
+    returned as it is."""
+    ob = game.meta.get("observer")
+    if not ob or OBSERVER_FEATURE not in (game.reward_feature_names or ()):
+        return game
+    return game.with_reward_weights({OBSERVER_FEATURE: float(ob["learner_cost"])})
