@@ -27,6 +27,7 @@ import torch
 
 from . import metrics
 from ._numerics import episode_uniforms, flush_denormal
+from .envs.observer import task_reward
 from .human import BoltzmannHuman, sample_categorical
 from .planning import first_argmax
 from .robot import BayesianRobot
@@ -194,7 +195,9 @@ def interaction_step(
     log_pi_h = human.log_policy(state, b_h, a_r, theta)  # 3. Eq. 1
     u_h = episode_uniforms(generators, log_pi_h.dtype, device=game.device)
     a_h = sample_categorical(log_pi_h, u_h)
-    r = game.reward[state, a_h, a_r, theta]  # 4. (zero at terminal states)
+    # 4. what the task pays (zero at terminal states; an observer game's cost of a wrong
+    # guess is her preference, not a payoff: envs.observer.task_reward)
+    r = task_reward(game)[state, a_h, a_r, theta]
     if robot.planner.has_terminal:
         r = r.masked_fill(game.terminal[state], 0.0)
     # a deterministic game needs no draw for its transition

@@ -281,3 +281,23 @@ def test_observer_section_of_a_model_file_and_its_acting_learner():
         _cfg(1.0, learner_cost=0.0)
     with pytest.raises(ModelFileError, match=r"\[observer\] unknown key 'costs'"):
         _cfg(1.0, costs=2)
+
+
+def test_recorded_rewards_are_the_tasks(tmp_path):
+    """Simulations on an observer game record what the task pays (r without w · φ_obs),
+    so the same trace file reads under any w (its reward check passes at w = 0 and
+    w = 5), while a wrong task reward is still caught."""
+    from pfhdp_torch.envs.observer import task_reward
+
+    path, game, robot, sim = _observer_traces(tmp_path, drop_action_r=False)
+    base = _maze()
+    for w in (0.0, 5.0):
+        ts = read_traces(path, game.with_reward_weights({OBSERVER_FEATURE: w}))
+        for tr in ts:
+            want = base.reward[tr.states, tr.actions_h, 0, tr.theta]
+            want = want.masked_fill(base.terminal[tr.states], 0.0)
+            torch.testing.assert_close(tr.rewards, want)
+    torch.testing.assert_close(task_reward(game)[:, :, 3], base.reward[:, :, 0])
+    other = make_maze(LAYOUT, theta_tiles=["a", "b"], costly_tile_cost=1.0).to(F64)
+    with pytest.raises(TraceFileError, match="reward"):
+        read_traces(path, observer_game(other))

@@ -16,6 +16,9 @@ game (one robot action, e.g. a maze, docs/datasets.md) :func:`observer_game` bui
   learner's knowledge is worth to her. w = 0 is a *literal* demonstrator ("doing"), w > 0
   a *pedagogical* one ("showing"); w is a reward weight, fitted as the parameter
   ``observer.cost`` (``reward.observer.cost``).
+* **Recorded rewards** are the task's (:func:`task_reward`: r without the observer's
+  term, what the world pays); the observer's cost is her preference, so the same traces
+  can be fitted under any w.
 * **The acting learner** plans on its own price of a wrong guess, ``learner_cost``
   (:func:`learner_game`): it guesses its most probable θ whatever her w, as the learner
   of a teaching experiment does (at w = 0 the shared reward would make every guess tie).
@@ -51,7 +54,7 @@ import torch
 
 from ..game import CIRLGame
 
-__all__ = ["OBSERVER_FEATURE", "learner_game", "observer_game"]
+__all__ = ["OBSERVER_FEATURE", "learner_game", "observer_game", "task_reward"]
 
 #: the name of the reward feature that prices the learner's wrong guesses
 OBSERVER_FEATURE = "observer.cost"
@@ -128,3 +131,21 @@ def learner_game(game: CIRLGame) -> CIRLGame:
     if not ob or OBSERVER_FEATURE not in (game.reward_feature_names or ()):
         return game
     return game.with_reward_weights({OBSERVER_FEATURE: float(ob["learner_cost"])})
+
+
+def task_reward(game: CIRLGame) -> torch.Tensor:
+    """What the world pays: the reward without the observer's term,
+    r − w · φ_obs ``[state, action_h, action_r, theta]`` (the game's reward when it has no
+    ``observer.cost`` feature). The observer's cost is her preference over the learner's
+    knowledge, not a payoff: simulations record this reward and trace files are checked
+    against it, so the same traces can be fitted under any w."""
+    names = game.reward_feature_names or ()
+    if OBSERVER_FEATURE not in names:
+        return game.reward
+    k = names.index(OBSERVER_FEATURE)
+    cache = game.__dict__.setdefault("_task_reward", {})
+    if "r" not in cache:
+        w = game.reward_weights.detach()
+        keep = [j for j in range(len(names)) if j != k]
+        cache["r"] = torch.tensordot(w[keep], game.reward_features[keep], dims=1)
+    return cache["r"]

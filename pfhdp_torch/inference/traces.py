@@ -32,6 +32,7 @@ import torch
 
 from .._numerics import MAX_RATIONALITY
 from ..errors import FitError, TraceFileError
+from ..envs.observer import task_reward
 from ..game import CIRLGame
 from ..outputs import atomic_write
 
@@ -786,7 +787,7 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
         ci = (~got.isnan() & (th >= 0) & in_range & ~no_r).nonzero().flatten()
         if len(ci):
             ci = ci[~game.terminal[st[ci]]]
-            want = game.reward[st[ci], ah[ci], ar[ci], th[ci]].double()
+            want = task_reward(game)[st[ci], ah[ci], ar[ci], th[ci]].double()
             bad_rw[ci] = (want - got[ci]).abs() > 1e-6 * want.abs().clamp_min(1.0)
     if rows.belief:  # this game's rows only
         for j, i in enumerate(order_l):
@@ -839,7 +840,7 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
                          f"states: {succ}")
         if bad_rw[j]:
             t = int(th[j])
-            want = float(game.reward[r.state, r.action_h, r.action_r, t])
+            want = float(task_reward(game)[r.state, r.action_h, r.action_r, t])
             problems.add(r.line, "reward", f"reward = {r.reward:g} but the game gives "
                          f"r(s={r.state}, a_H={r.action_h}, a_R={r.action_r}; "
                          f"θ={t}) = {want:g}")
