@@ -31,8 +31,8 @@ from typing import NamedTuple
 import torch
 
 from .._numerics import MAX_RATIONALITY
-from ..errors import FitError, TraceFileError
 from ..envs.observer import task_reward
+from ..errors import FitError, TraceFileError
 from ..game import CIRLGame
 from ..outputs import atomic_write
 
