@@ -105,7 +105,8 @@ def make_big_file(path: Path, games: dict, *, target_mb: float, seed: int) -> di
 def numpy_mle(model_dir: str, files: list[str]) -> dict:
     """Exact Boltzmann MLE of one β with numpy only (no torch, no pfhdp_torch): maze move
     tables from the layouts, Q* by value iteration, Newton on the concave log-likelihood
-    ℓ(β) = Σ_moves [β Q*(s, a) − log Σ_a' exp(β Q*(s, a'))]."""
+    ℓ(β) = Σ_moves [β Q*(s, a) − log Σ_a' exp(β Q*(s, a'))], a' over the moves the state
+    offers (maze-v0's default: a move into a wall is not offered)."""
     import numpy as np
     import tomllib
 
@@ -133,29 +134,33 @@ def numpy_mle(model_dir: str, files: list[str]) -> dict:
         index[free[:, 0], free[:, 1]] = np.arange(len(free))
         goal = grid[free[:, 0], free[:, 1]] == "G"
         nxt = np.empty((len(free), 4), dtype=np.int64)
+        offered = np.empty((len(free), 4), dtype=bool)
         for a, (dr, dc) in enumerate(((0, -1), (0, 1), (-1, 0), (1, 0))):
             t = index[free[:, 0] + dr, free[:, 1] + dc]
             nxt[:, a] = np.where(t >= 0, t, np.arange(len(free)))
+            offered[:, a] = t >= 0
         v = np.zeros(len(free))
         for _ in range(10_000):
-            new = np.where(goal, 0.0, (-cost + v[nxt]).max(1))
+            new = np.where(goal, 0.0, np.where(offered, -cost + v[nxt], -np.inf).max(1))
             if np.abs(new - v).max() < 1e-12:
                 break
             v = new
-        q = -cost + v[nxt]  # [state, action]
+        q = np.where(offered, -cost + v[nxt], -np.inf)  # [state, action]: −inf not offered
         arr = np.asarray(sa)
         q_rows.append(q[arr[:, 0]])
         chosen.append(q[arr[:, 0], arr[:, 1]])
     Q, qc = np.concatenate(q_rows), np.concatenate(chosen)
+
+    Qf = np.where(np.isfinite(Q), Q, 0.0)  # Q where offered (0 where p = 0)
 
     def derivs(beta):
         z = beta * Q
         m = z.max(1, keepdims=True)
         p = np.exp(z - m)
         p /= p.sum(1, keepdims=True)
-        eq = (p * Q).sum(1)
+        eq = (p * Qf).sum(1)
         ll = beta * qc.sum() - (m[:, 0] + np.log(np.exp(z - m).sum(1))).sum()
-        return ll, (qc - eq).sum(), -((p * Q * Q).sum(1) - eq * eq).sum()
+        return ll, (qc - eq).sum(), -((p * Qf * Qf).sum(1) - eq * eq).sum()
 
     beta = 1.0
     for _ in range(100):

@@ -82,7 +82,7 @@ _TENSOR_FIELDS = ("reward", "next_state", "next_prob", "terminal", "initial", "p
                   "theta_features")
 _FLOAT_FIELDS = ("next_prob", "reward", "initial", "prior", "theta_features")
 #: the optional tensor fields (``None`` on a game built without them)
-_OPTIONAL_TENSORS = ("reward_features", "reward_weights")
+_OPTIONAL_TENSORS = ("reward_features", "reward_weights", "action_mask_h")
 _OPTIONAL_FLOATS = ("reward_features", "reward_weights")
 
 
@@ -189,6 +189,12 @@ class CIRLGame:
             the magnitudes a user writes: a step cost has φ = −1 per step and w = the
             cost. All three are ``None`` on a game built without features;
             :meth:`with_reward_weights` builds the game of other weights.
+        action_mask_h: optional ``[state, action_h]`` bool, True where the human's action
+            is offered (``None``: every action everywhere). Every non-terminal state offers
+            at least one. The planners give a masked action probability 0 (π_H ∝ mask ·
+            exp(β Q), its Q stays finite), value iteration maximises over offered actions,
+            simulation never draws one and a recorded one is an error. The robot's actions
+            are always all offered (there is no robot mask).
     """
 
     next_state: torch.Tensor
@@ -207,6 +213,7 @@ class CIRLGame:
     reward_features: torch.Tensor | None = None
     reward_feature_names: tuple[str, ...] | None = None
     reward_weights: torch.Tensor | None = None
+    action_mask_h: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ builders
     @classmethod
@@ -228,6 +235,7 @@ class CIRLGame:
         reward_features: torch.Tensor | None = None,
         reward_feature_names: tuple[str, ...] | list[str] | None = None,
         reward_weights: torch.Tensor | None = None,
+        action_mask_h: torch.Tensor | None = None,
         **labels,
     ) -> CIRLGame:
         """Build and validate a game.
@@ -254,6 +262,8 @@ class CIRLGame:
             reward_feature_names: one unique name per feature and
             reward_weights: w ``[feature]``: the reward as named weighted features
                 (r = Σ_k w_k φ_k, checked; see :meth:`with_reward_weights`).
+            action_mask_h: ``[state, action_h]`` bool, True = the human's action is offered
+                there (default: every action everywhere).
         """
         if reward is None:
             if reward_features is None or reward_weights is None:
@@ -349,6 +359,8 @@ class CIRLGame:
                 raise GameValidationError("reward_feature_names must be a sequence of names, "
                                           f"got the string {reward_feature_names!r}")
             features["reward_feature_names"] = tuple(reward_feature_names)
+        if action_mask_h is not None:
+            features["action_mask_h"] = torch.as_tensor(action_mask_h, device=device)
         return cls(
             next_state=nxt,
             next_prob=prob,
@@ -432,6 +444,43 @@ class CIRLGame:
             if names is not None and len(names) != n:
                 raise GameValidationError(f"{attr} has {len(names)} entries, expected {n}")
         _check_reward_features(self)
+        self._check_action_mask()
+
+    def _check_action_mask(self) -> None:
+        m = self.action_mask_h
+        if m is None:
+            return
+        S, AH = self.num_states, self.num_actions_h
+        if not isinstance(m, torch.Tensor):
+            raise GameValidationError(f"action_mask_h must be a bool tensor [state, action_h], "
+                                      f"got {type(m).__name__}")
+        if m.device != self.device:
+            raise GameValidationError(
+                f"every tensor of a game must be on one device, but reward is on "
+                f"{self.device} and action_mask_h on {m.device} (use game.to(device))")
+        if m.dtype != torch.bool:
+            if m.is_floating_point() or m.is_complex() or not bool(
+                    torch.isin(m, m.new_tensor([0, 1])).all()):
+                raise GameValidationError("action_mask_h must be a boolean mask [state, "
+                                          "action_h] (True = offered)")
+            object.__setattr__(self, "action_mask_h", m.bool())
+            m = self.action_mask_h
+        if tuple(m.shape) != (S, AH):
+            raise GameValidationError(f"action_mask_h must have shape [state, action_h] = "
+                                      f"({S}, {AH}), got {tuple(m.shape)}")
+        empty = ~m.any(1) & ~self.terminal
+        if bool(empty.any()):
+            s = int(empty.nonzero()[0])
+            raise GameValidationError(f"action_mask_h offers no action at non-terminal state "
+                                      f"{s}; every non-terminal state needs one")
+
+    def offered_h(self, state: torch.Tensor, action_h: torch.Tensor) -> torch.Tensor:
+        """Whether the human's action is offered at (state, action_h) (``[*batch]`` long →
+        ``[*batch]`` bool; all True without a mask)."""
+        if self.action_mask_h is None:
+            return torch.ones(torch.broadcast_shapes(state.shape, action_h.shape),
+                              dtype=torch.bool, device=self.device)
+        return self.action_mask_h[state, action_h]
 
     # --------------------------------------------------------------- properties
     @property
@@ -582,7 +631,7 @@ class CIRLGame:
             return self
         if dtype is not None:
             for k in _FLOAT_FIELDS + _OPTIONAL_FLOATS:
-                if k in moved:
+                if k in moved:  # (the bool action_mask_h keeps its dtype)
                     moved[k] = moved[k].to(dtype)
             # rows valid at the old precision are renormalised at the new one
             for k in ("next_prob", "initial", "prior"):

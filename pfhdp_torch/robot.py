@@ -26,6 +26,7 @@ from torch import nn
 
 from ._numerics import MAX_RATIONALITY, constant_exp, tie_tolerance
 from .planning import ActionPlan, BeliefQ, BeliefSpacePlanner, bayes_update, first_argmax
+from .planning._common import MASKED_LOGIT
 
 __all__ = ["REFERENCE_SOFT_RATIONALITY", "SOFT_BEST_PROBABILITY", "BayesianRobot",
            "gather_action_r", "soft_rationality_for"]
@@ -165,7 +166,8 @@ class BayesianRobot(nn.Module):
             if not torch.equal(a.expand_as(plan.action_r), plan.action_r):
                 raise ValueError("human_log_lik: the ActionPlan was made at other robot actions")
             return plan.log_pi_h
-        lp = plan.log_pi_h if self.human_model == "boltzmann" else _rational_log_pi(plan.q)
+        lp = (plan.log_pi_h if self.human_model == "boltzmann"
+              else _rational_log_pi(plan.q, plan.log_pi_h))
         return gather_action_r(lp, action_r)
 
     def update_from_log_lik(self, belief: torch.Tensor, log_lik: torch.Tensor) -> torch.Tensor:
@@ -207,8 +209,11 @@ def gather_action_r(x: torch.Tensor, action_r: torch.Tensor) -> torch.Tensor:
     return x.gather(-2, idx).squeeze(-2)
 
 
-def _rational_log_pi(q: torch.Tensor) -> torch.Tensor:
-    """Uniform over argmax_{a_H} q (within round-off), -inf elsewhere; q ``[*, AH, AR, Θ]``."""
+def _rational_log_pi(q: torch.Tensor, log_pi: torch.Tensor) -> torch.Tensor:
+    """Uniform over argmax_{a_H} q (within round-off) among the offered actions, -inf
+    elsewhere; q ``[*, AH, AR, Θ]``; ``log_pi`` (the planner's, same shape) tells the
+    actions a game's action mask does not offer (log π_H ≈ MASKED_LOGIT there)."""
+    q = q.masked_fill(log_pi <= MASKED_LOGIT / 2, -torch.inf)
     m = q.amax(-3, keepdim=True)
     opt = q >= m - tie_tolerance(m)
     return torch.where(opt, -opt.sum(-3, keepdim=True).to(q.dtype).log(), -torch.inf)

@@ -26,7 +26,8 @@ def _population(betas, *, mazes=3, walks=2, size=7, seed=0):
     """Walks of people with the given β on ``mazes`` random mazes (float64 games)."""
     g = torch.Generator().manual_seed(seed)
     layouts = {f"m{k}": random_layout(size, size, seed=100 * seed + k) for k in range(mazes)}
-    games = {k: make_maze(lay, name=k).to(F64) for k, lay in layouts.items()}
+    # wall_moves = "stay": the reading these statistical checks were sized on
+    games = {k: make_maze(lay, name=k, wall_moves="stay").to(F64) for k, lay in layouts.items()}
     trs = []
     for p, beta in enumerate(betas):
         for name, game in games.items():
@@ -164,7 +165,8 @@ def test_population_location_is_recovered(tmp_path):
     for k, lay in layouts.items():  # the same mazes as model files
         rows = ", ".join(f'"{r}"' for r in lay)
         (mdir / f"{k}.toml").write_text(f'name = "{k}"\n[game]\nenv = "maze-v0"\n'
-                                        f'layout = [{rows}]\n[human]\ndepth = 0\n')
+                                        f'layout = [{rows}]\nwall_moves = "stay"\n'
+                                        '[human]\ndepth = 0\n')
     from pfhdp_torch.inference import load_dataset
 
     data = load_dataset(files, models_dir=mdir, dtype=F64)

@@ -43,7 +43,12 @@ def _random_traces(game, n, T, seed, key, theta=None, person=None):
         s = [int(torch.randint(0, game.num_states, (1,), generator=g))]
         ah = torch.randint(0, game.num_actions_h, (T,), generator=g)
         ar = torch.randint(0, game.num_actions_r, (T,), generator=g)
-        for t in range(T - 1):
+        for t in range(T - 1 if game.action_mask_h is None else T):
+            if game.action_mask_h is not None:  # a uniform draw among the offered actions
+                ah[t] = int(torch.multinomial(game.action_mask_h[s[-1]].double(), 1,
+                                              generator=g))
+                if t == T - 1:
+                    break
             s.append(game.successors(s[-1], int(ah[t]), int(ar[t]))[0])
         out.append(Trace(f"{key}-{i}", torch.tensor(s), ar, ah, model=key, theta=theta,
                          person=person))
@@ -64,6 +69,9 @@ def _brute_table(game, depth, traces, beta):
                 q = q0[s, :, ar, :]  # [AH, Θ]
             else:
                 q = planner.evaluate(torch.tensor([s]), game.prior[None], beta).q[0, :, ar, :]
+            if game.action_mask_h is not None:  # π ∝ mask · exp(β Q): offered actions only
+                q = q[game.action_mask_h[s]]
+                ah = int(game.action_mask_h[s, :ah].sum())
             acc += (beta * q[ah] - torch.logsumexp(beta * q, 0)).double()
         rows.append(acc)
     return torch.stack(rows)
@@ -158,7 +166,7 @@ def test_matches_the_tracker_model_on_a_maze():
 
 
 def test_all_optimal():
-    g = make_maze(["#####", "#S.G#", "#####"])
+    g = make_maze(["#####", "#S.G#", "#####"], wall_moves="stay")  # 'left' bumps: not optimal
     opt = Trace("o", torch.tensor([0, 1]), torch.zeros(2, dtype=torch.long), torch.tensor([1, 1]))
     bad = Trace("b", torch.tensor([0, 0]), torch.zeros(2, dtype=torch.long), torch.tensor([0, 1]))
     for depth in (0, 1):

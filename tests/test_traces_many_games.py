@@ -12,8 +12,8 @@ import torch
 from pfhdp_torch import CIRLGame, FitError, GameValidationError, TraceFileError, make_maze
 from pfhdp_torch.inference import Trace, TraceSet, read_traces, write_traces
 
-A = make_maze(["#####", "#S.G#", "#####"], name="a")
-B = make_maze(["######", "#S...#", "#.##G#", "######"], name="b")
+A = make_maze(["#####", "#S.G#", "#####"], name="a", wall_moves="stay")  # bumps recorded
+B = make_maze(["######", "#S...#", "#.##G#", "######"], name="b", wall_moves="stay")
 GAMES = {"a": A, "b": B}
 
 
@@ -100,10 +100,10 @@ def test_bad_row_in_second_file_names_that_file_and_loads_nothing(tmp_path):
 
 
 def test_slip_maze_transition_check_uses_the_sparse_successors(tmp_path):
-    g = make_maze(["#####", "#S.G#", "#####"], slip=0.25)
+    g = make_maze(["#####", "#S.G#", "#####"], slip=0.25, wall_moves="stay")
     ok = write_traces(tmp_path / "ok.jsonl", [_trace("x", "g", [0, 0, 1], [1, 2, 1])])
     assert read_traces(ok, g).lengths.tolist() == [3]  # 'up' slips right or stays
-    g0 = make_maze(["#####", "#S.G#", "#####"])
+    g0 = make_maze(["#####", "#S.G#", "#####"], wall_moves="stay")
     with pytest.raises(TraceFileError, match="possible next states: \\[0\\]"):
         read_traces(ok, g0)
 

@@ -13,8 +13,13 @@ fixes one reading of a maze:
   (row, col)`` and ``meta["state_of"][row, col] = state`` (−1 at walls).
 * **Actions** of the person: 0 ``"left"`` (col − 1), 1 ``"right"`` (col + 1), 2 ``"up"``
   (row − 1), 3 ``"down"`` (row + 1), and 4 ``"stay"`` when ``allow_stay``. A move into a
-  wall or off the layout leaves the person in place. The robot has one action,
-  ``"noop"``.
+  wall or off the layout is *not offered* (``wall_moves = "mask"``, the default): the
+  game's ``action_mask_h [state, action_h]`` is False there, so the person never
+  chooses it (π_H = 0) and a recorded one is an error; goal cells offer every action
+  (nothing happens there). With ``wall_moves = "stay"`` every move is offered and one
+  into a wall leaves the person in place — the reading of every maze number before the
+  mask existed (docs/datasets.md). Either way a *slip* into a wall leaves the person in
+  place. The robot has one action, ``"noop"`` (there is no robot mask).
 * **Slip.** With probability ``slip`` the intended move is replaced by a uniformly
   drawn move among the *other* actions (each ``slip / (A − 1)``); ``slip = 0`` gives a
   deterministic game (K = 1 successor), otherwise K = A successors in the sparse form.
@@ -169,6 +174,7 @@ def make_maze(
     tile_costs: Mapping[str, float] | None = None,
     theta_tiles: Sequence[str] | None = None,
     costly_tile_cost: float = 1.0,
+    wall_moves: str = "mask",
     name: str | None = None,
 ) -> CIRLGame:
     """Build a maze as a :class:`~pfhdp_torch.game.CIRLGame` with a no-op robot.
@@ -187,6 +193,8 @@ def make_maze(
         theta_tiles: tile types whose cost θ decides (module docstring): |Θ| = 2^n.
         costly_tile_cost: the cost ≥ 0 of entering a type that θ makes costly (the weight
             of the feature ``"costly_tile"``).
+        wall_moves: ``"mask"`` (a move into a wall or off the layout is not offered) or
+            ``"stay"`` (it is offered and leaves the person in place).
         name: the game's name (default ``maze-<rows>x<cols>``).
     Returns:
         A game with one state per non-wall cell, 4 (or 5) human actions, 1 robot action,
@@ -220,6 +228,8 @@ def make_maze(
         raise ValueError(f"slip must be a probability in [0, 1), got {slip!r}")
     if not isinstance(allow_stay, bool):
         raise ValueError(f"allow_stay must be true or false, got {allow_stay!r}")
+    if wall_moves not in ("mask", "stay"):
+        raise ValueError(f"wall_moves must be 'mask' or 'stay', got {wall_moves!r}")
     letter_grid = layout_tiles(layout)  # [row, col]: letter index, −1 none
     types = tuple(_TILES[i] for i in sorted(set(letter_grid[letter_grid >= 0].tolist())))
     costs = _check_tiles(tile_costs, theta_tiles, costly_tile_cost, types)
@@ -240,6 +250,8 @@ def make_maze(
     is_goal = torch.zeros(S, dtype=torch.bool)
     for r, c in goals_l:
         is_goal[state_of[r, c]] = True
+    # the moves offered: into a free cell ("stay" stays on one); every action at a goal
+    offered = (inside & free[tr, tc]) | is_goal[:, None]
 
     # reachability of a goal (reverse BFS over the intended moves)
     preds: list[list[int]] = [[] for _ in range(S)]
@@ -334,12 +346,13 @@ def make_maze(
         reward_features=phi[:, :, :, None, :].contiguous(),
         reward_feature_names=tuple(names),
         reward_weights=torch.tensor(weights, dtype=dtype),
+        action_mask_h=offered if wall_moves == "mask" else None,
         meta=dict(
             env_id=ENV_ID,
             params=dict(step_cost=float(step_cost), goal_reward=float(goal_reward),
                         slip=float(slip), allow_stay=allow_stay, gamma=float(gamma),
                         tile_costs=dict(costs), theta_tiles=list(theta_types),
-                        costly_tile_cost=float(costly_tile_cost)),
+                        costly_tile_cost=float(costly_tile_cost), wall_moves=wall_moves),
             cells=cells, state_of=state_of,
             goals=torch.tensor(goals_l, dtype=torch.long).view(-1, 2),
             starts=torch.tensor(starts_l, dtype=torch.long).view(-1, 2),
@@ -433,7 +446,8 @@ def boltzmann_walks(game: CIRLGame, beta: float, *, num_walks: int, max_steps: i
                     generator: torch.Generator, depth: int = 0, model: str | None = None,
                     person: str | None = None, prefix: str = "walk-") -> list:
     """Sample walks of a Boltzmann-rational person in a robot-free game (|A_R| = 1):
-    a_H ~ π(a_H | s) ∝ exp(β Qᵈ(s, a_H, 0; θ = 0)) (Eq. 1; d = 0: Q* itself), s' ~ T,
+    a_H ~ π(a_H | s) ∝ mask(s, a_H) exp(β Qᵈ(s, a_H, 0; θ = 0)) (Eq. 1; d = 0: Q* itself;
+    mask: the game's ``action_mask_h``), s' ~ T,
     from s ~ P0 until a terminal state or ``max_steps`` moves; vectorised over walks.
 
     Returns:
@@ -446,7 +460,11 @@ def boltzmann_walks(game: CIRLGame, beta: float, *, num_walks: int, max_steps: i
     if game.num_actions_r != 1:
         raise ValueError("boltzmann_walks needs a robot-free game (|A_R| = 1)")
     if depth == 0:
-        log_pi = torch.log_softmax(beta * value_iteration(game)[:, :, 0, 0], -1)
+        from ..planning._common import mask_penalty
+
+        logits = beta * value_iteration(game)[:, :, 0, 0]  # [state, action_h]
+        pen = mask_penalty(game)  # π ∝ mask · exp(β Q*)
+        log_pi = torch.log_softmax(logits if pen is None else logits + pen, -1)
     else:  # Qᵈ does not depend on the belief when |A_R| = 1
         from ..planning import BeliefSpacePlanner
 

@@ -12,7 +12,12 @@ both see the state s; only H knows θ̂. :class:`CIRLParallelEnv` exposes a
   human's info holds ``"theta"`` (θ̂), both infos hold ``"state"``;
 * ``step`` draws s' ~ T(· | s, a_H, a_R) from the game's sparse successor table and
   pays both agents r(s, a_H, a_R; θ̂); an episode terminates on entering a terminal
-  state and is truncated after ``max_steps`` steps, after which ``agents`` is empty.
+  state and is truncated after ``max_steps`` steps, after which ``agents`` is empty;
+* a game with a human action mask (``action_mask_h``, e.g. a maze's walls) follows
+  PettingZoo's ``action_mask`` convention: every info holds ``"action_mask"``, an
+  ``int8`` array over the agent's actions (1 = offered) at the current state — the
+  human's from the mask, the robot's all ones (there is no robot mask) — and ``step``
+  refuses a human action the state does not offer.
 
 Randomness comes from a ``numpy.random.Generator`` created by ``reset(seed=...)``;
 the same seed and actions give the same episode.
@@ -78,6 +83,8 @@ class CIRLParallelEnv(ParallelEnv):
         self._terminal = game.terminal.numpy()  # [state]
         self._initial_cdf = game.initial.double().cumsum(-1).numpy()  # [state]
         self._prior_cdf = game.prior.double().cumsum(-1).numpy()  # [theta]
+        self._mask_h = (None if game.action_mask_h is None
+                        else game.action_mask_h.numpy())  # [state, action_h]
 
         S = game.num_states
         self._action_spaces = {
@@ -165,6 +172,10 @@ class CIRLParallelEnv(ParallelEnv):
         a_h = self._check_action(HUMAN, actions[HUMAN])
         a_r = self._check_action(ROBOT, actions[ROBOT])
         s = self.state_index
+        if self._mask_h is not None and not self._mask_h[s, a_h]:
+            offered = np.flatnonzero(self._mask_h[s]).tolist()
+            raise ValueError(f"the human's action {a_h} is not offered at state {s} (the "
+                             f"game's action mask); offered: {offered}")
         reward = float(self._reward[s, a_h, a_r, self.theta])
         k = _draw(self._next_cdf[s, a_h, a_r], self._rng)  # among the sparse successors
         self.state_index = int(self._next_state[s, a_h, a_r, k])
@@ -213,4 +224,9 @@ class CIRLParallelEnv(ParallelEnv):
         }
         if HUMAN in infos:
             infos[HUMAN]["theta"] = self.theta
+        if self._mask_h is not None:
+            for agent in infos:
+                infos[agent]["action_mask"] = (
+                    self._mask_h[self.state_index].astype(np.int8) if agent == HUMAN
+                    else np.ones(self.game.num_actions_r, dtype=np.int8))
         return infos

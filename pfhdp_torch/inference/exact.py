@@ -45,6 +45,15 @@ __all__ = ["ExactBetaModel", "ExactLikelihood", "build_exact_model", "exact_path
            "why_exact"]
 
 
+def _offered_rows(game: CIRLGame, states: torch.Tensor) -> torch.Tensor:
+    """``[move, action_h]`` bool: the human actions the game offers at each move's state
+    (its ``action_mask_h``, every action without one)."""
+    if game.action_mask_h is None:
+        return torch.ones(states.shape[0], game.num_actions_h, dtype=torch.bool,
+                          device=states.device)
+    return game.action_mask_h[states]
+
+
 def why_exact(game: CIRLGame, depth: int) -> str | None:
     """Why the human's likelihood on ``game`` at depth ``depth`` needs no tracker (a short
     reason), or ``None`` when it does need one."""
@@ -122,7 +131,10 @@ class ExactLikelihood:
         self._keys = keys
         valid_a = torch.zeros(M, AH, dtype=torch.bool, device=dev)
         for gi, k in enumerate(keys):
-            valid_a[self._moves_of_game[gi], : games[k].num_actions_h] = True
+            # the game's actions at the move's state: all of them, or those its action mask
+            # offers (π_H = 0 on the others, as in the planner)
+            valid_a[self._moves_of_game[gi], : games[k].num_actions_h] = _offered_rows(
+                games[k], pk.states[self._moves_of_game[gi]])
         self._valid_a = valid_a
         if depth == 0:
             # Q*(s, ·, a_R, θ) once per distinct (game, s, a_R) a move visits:
@@ -145,7 +157,7 @@ class ExactLikelihood:
                 q = value_iteration(g).to(self.dtype)  # [S, AH, AR, Θ]
                 q_rows[rows, : g.num_actions_h, : g.num_thetas] = q[pk.states[idx], :,
                                                                      pk.actions_r[idx], :]
-                valid_u[rows, : g.num_actions_h] = True
+                valid_u[rows, : g.num_actions_h] = _offered_rows(g, pk.states[idx])
             self._q_rows, self._valid_u = q_rows, valid_u
         else:
             self.planners = dict(planners or {})
@@ -222,7 +234,7 @@ class ExactLikelihood:
             out = out.index_put((idx[:, None, None],
                                  torch.arange(g.num_actions_h, device=dev)[:, None],
                                  torch.arange(g.num_thetas, device=dev)[None, :]), x)
-        return out
+        return out  # (log π_H ≈ MASKED_LOGIT, π_H = 0, where a game's mask offers nothing)
 
     def _log_pi_unique(self, beta: torch.Tensor) -> torch.Tensor:
         """Depth 0, one β: log π over the distinct (game, s, a_R) rows, ``[row, AH, Θ]``."""

@@ -157,6 +157,25 @@ class TraceSet:
         self.games = {k: g for k, g in games.items() if k in used} if used else dict(games)
         self.game_keys = game_keys
         self.source = source
+        if any(g.action_mask_h is not None for g in self.games.values()):
+            self._check_offered()
+
+    def _check_offered(self) -> None:
+        """A recorded human action that its state does not offer (the game's
+        ``action_mask_h``) is an error naming the trace, step, state and action."""
+        for t, key in zip(self.traces, self.game_keys):
+            g = self.games[key]
+            if g.action_mask_h is None or not t.num_steps:
+                continue
+            st, ah = t.states.to(g.device), t.actions_h.to(g.device)
+            if bool(((st < 0) | (st >= g.num_states) | (ah < 0)
+                     | (ah >= g.num_actions_h)).any()):
+                continue  # out of range: reported where the trace is read
+            bad = ~g.action_mask_h[st, ah]
+            if bool(bad.any()):
+                k = int(bad.nonzero()[0])
+                raise ValueError(f"trace {t.trace_id!r}, step {k}: "
+                                 + _not_offered(g, int(st[k]), int(ah[k])))
 
     def __len__(self) -> int:
         return len(self.traces)
@@ -766,7 +785,11 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
             if b is not None and (len(b) != TH or min(b, default=0) < 0
                                   or abs(sum(b) - 1) > 1e-4):
                 bad_b[j] = True
-    bad = ~in_range | bad_step | bad_p0 | bad_t | bad_rw | bad_b
+    bad_m = torch.zeros(n, dtype=torch.bool)
+    if game.action_mask_h is not None:  # a recorded action the state does not offer
+        mask = game.action_mask_h.cpu()
+        bad_m = in_range & ~mask[st.clamp(0, S - 1), ah.clamp(0, AH - 1)]
+    bad = ~in_range | bad_step | bad_p0 | bad_t | bad_rw | bad_b | bad_m
     for j in bad.nonzero().flatten().tolist():
         r = rows[order_l[j]]
         if not ok_s[j]:
@@ -794,6 +817,9 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
             else:
                 problems.add(r.line, "belief_r", f"must be a distribution (entries ≥ 0 "
                              f"summing to 1), got {b}")
+        if bad_m[j]:
+            problems.add(r.line, "action_h", f"trace {r.trace!r}, step {r.step}: "
+                         + _not_offered(game, r.state, r.action_h))
         if bad_p0[j]:
             problems.add(r.line, "state", f"state = {r.state} cannot start a trace: the "
                          "game's initial distribution P0 gives it probability 0")
@@ -810,6 +836,12 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
             problems.add(r.line, "reward", f"reward = {r.reward:g} but the game gives "
                          f"r(s={r.state}, a_H={r.action_h}, a_R={r.action_r}; "
                          f"θ={t}) = {want:g}")
+
+
+def _not_offered(game: CIRLGame, state: int, action_h: int) -> str:
+    name = f" ({game.action_h_names[action_h]!r})" if game.action_h_names else ""
+    return (f"action_h = {action_h}{name} is not offered at state {state} (the game's "
+            "action_mask_h, e.g. a maze move into a wall)")
 
 
 def _build_trace(tid: str, cols: torch.Tensor, rewards, beliefs, meta: _Meta,

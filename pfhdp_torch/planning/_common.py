@@ -1,6 +1,7 @@
 """Helpers shared by the depth-d planner (:mod:`.belief_q`) and its compact path
-(:mod:`.compact`): the lowest-index argmax of Eq. 4, π_H⁰ scaled per joint action and the
-floor of the normaliser Z that the soft robot divides by."""
+(:mod:`.compact`): the lowest-index argmax of Eq. 4, π_H⁰ scaled per joint action, the
+floor of the normaliser Z that the soft robot divides by, and the human's action mask as a
+penalty on β Q."""
 
 from __future__ import annotations
 
@@ -8,7 +9,29 @@ import torch
 
 from .._numerics import tie_tolerance
 
-__all__ = ["first_argmax", "first_argmax_outer", "scaled_pi", "z_floor"]
+__all__ = ["MASKED_LOGIT", "first_argmax", "first_argmax_outer", "mask_penalty", "scaled_pi",
+           "z_floor"]
+
+#: added to β Q of an action the game does not offer before Eq. 1's softmax, so that
+#: π_H = 0 there (exp underflows to exactly 0) while every number stays finite: 0 · Q and
+#: 0 · log π stay 0, and a Bayes update on a masked action gives a finite (unused) belief,
+#: where log 0 = −∞ would give NaN. log π_H of a masked action reads ≈ −1e30.
+MASKED_LOGIT = -1e30
+
+
+def mask_penalty(game) -> torch.Tensor | None:
+    """The human's action mask as an additive penalty on β Q, ``[state, action_h]``: 0 where
+    the action is offered, :data:`MASKED_LOGIT` where it is not; ``None`` for a game
+    without a mask. (A terminal state that offers nothing gets a uniform, finite π_H, of no
+    consequence: Q = 0 there.)
+
+        π_H(a_H | ·) ∝ mask(s, a_H) · exp(β Q) = softmax(β Q + penalty(s, ·))(a_H)
+    """
+    m = game.action_mask_h
+    if m is None:
+        return None
+    zero = torch.zeros((), dtype=game.dtype, device=game.device)
+    return torch.where(m, zero, torch.full_like(zero, MASKED_LOGIT))
 
 
 def first_argmax(x: torch.Tensor, dim: int = -1) -> torch.Tensor:

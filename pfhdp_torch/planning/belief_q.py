@@ -17,7 +17,15 @@ library computes the depth-d recursion of docs/model.md §2.3 over a *batch* of
                                b' = updateᵏ(b, s, a_R, a_H)                   (Eqs. 3, 7)
 
 So at depth ≥ 1 the human's action moves b', which moves the robot's next action: the
-pedagogical effect. ``robot_model`` is the human's model of the robot *inside her
+pedagogical effect.
+
+A game with a human action mask (``action_mask_h``) offers only some a_H per state: then
+π_Hᵏ(a_H | s, ·) ∝ mask(s, a_H) · exp(β Qᵏ) at every level, i.e. Eq. 1's softmax of
+β Qᵏ + penalty(s, a_H) (:func:`~pfhdp_torch.planning._common.mask_penalty`, a large finite
+negative number where the action is not offered). Qᵏ of a masked action is still its
+backup (finite) and enters W, util and the updates with weight π_H = 0. The masked game
+takes the generic recursion at every depth (not the fused and compact depth-1 paths).
+There is no robot mask. ``robot_model`` is the human's model of the robot *inside her
 planning*: ``"soft"`` is the same soft robot (rationality λ_R) as in her tracker (Eq. 11),
 so Qᵈ is smooth in b and ∂ log π_H / ∂ b ≠ 0; ``"argmax"`` is the hard reading (λ_R → ∞),
 under which Qᵈ depends on b only through an argmax. The *acting* robot is argmax (Eq. 4)
@@ -42,7 +50,7 @@ import torch
 
 from ..errors import PlanningError
 from ..game import CIRLGame
-from ._common import first_argmax, first_argmax_outer, scaled_pi, z_floor
+from ._common import first_argmax, first_argmax_outer, mask_penalty, scaled_pi, z_floor
 from .compact import SHIFT_RANGE, CompactTables, compact_loop, split_groups
 from .value_iteration import value_iteration
 
@@ -210,6 +218,9 @@ class BeliefSpacePlanner:
                 f"[state, action_h, action_r, theta], got {tuple(self.qstar.shape)}"
             )
         self._leaf_cache: dict[float, _LeafTables] = {}
+        #: the human's action mask as a penalty on β Q, [S, AH] (None: every action offered)
+        self._pen = mask_penalty(game)
+        self._pen4 = None if self._pen is None else self._pen[:, :, None, None]
         self._grad_entry = None  # (β tensor, its tables) within one evaluate_grouped call
         self._has_terminal = bool(game.terminal.any())
         # row of W⁰(s', ·) in the flattened [state · action_r, theta] table, per successor
@@ -253,7 +264,7 @@ class BeliefSpacePlanner:
             hit = self._grad_entry
             if hit is None or hit[0] is not beta:
                 b = beta.to(self.qstar.dtype)
-                log_pi = torch.log_softmax(b * self.qstar, dim=1)
+                log_pi = torch.log_softmax(self._masked(b * self.qstar), dim=1)
                 pi = log_pi.exp()
                 w = (pi * self.qstar).sum(1)
                 hit = (beta, _LeafTables(log_pi, w, pi, w.reshape(-1, w.shape[-1]), {}))
@@ -262,7 +273,7 @@ class BeliefSpacePlanner:
         key = float(beta)
         hit = self._leaf_cache.get(key)
         if hit is None:
-            log_pi = torch.log_softmax(key * self.qstar, dim=1)  # Eq. 1 at depth 0
+            log_pi = torch.log_softmax(self._masked(key * self.qstar), dim=1)  # Eq. 1, d = 0
             pi = log_pi.exp()
             w = (pi * self.qstar).sum(1)
             hit = _LeafTables(log_pi, w, pi, w.reshape(-1, w.shape[-1]), {})
@@ -270,6 +281,18 @@ class BeliefSpacePlanner:
                 self._leaf_cache.pop(next(iter(self._leaf_cache)))
             self._leaf_cache[key] = hit
         return hit
+
+    def _masked(self, logits: torch.Tensor, state: torch.Tensor | None = None,
+                n_dim: bool = False) -> torch.Tensor:
+        """β Q + the mask's penalty (:func:`~._common.mask_penalty`) before Eq. 1's softmax
+        over a_H: ``logits [S, AH, AR, Θ]`` (``state`` None), ``[*G, AH, AR, Θ]`` at
+        ``state [*G]``, or ``[*G, N, AH, AR, Θ]`` with ``n_dim``. Unchanged without a mask."""
+        if self._pen is None:
+            return logits
+        if state is None:
+            return logits + self._pen4
+        pen = _take(self._pen4, state)  # [*G, AH, 1, 1]
+        return logits + (pen.unsqueeze(-4) if n_dim else pen)
 
     _M_TABLE_MAX = 1 << 23  # elements (32 MiB in float32) of one precomputed M table
 
@@ -324,7 +347,7 @@ class BeliefSpacePlanner:
             return (_take(self.qstar, state).unsqueeze(-4), _take(log_pi, state).unsqueeze(-4),
                     _take(w, state).unsqueeze(-3))
         q = _take(self.qstar, state)  # [*G, AH, AR, Θ]
-        log_pi = torch.log_softmax(beta[..., None, None, None] * q, dim=-3)
+        log_pi = torch.log_softmax(self._masked(beta[..., None, None, None] * q, state), dim=-3)
         w = (log_pi.exp() * q).sum(-3)
         return q.unsqueeze(-4), log_pi.unsqueeze(-4), w.unsqueeze(-3)
 
@@ -339,7 +362,7 @@ class BeliefSpacePlanner:
         """
         if k == 0:
             return self._leaf(state, beta, need_q)
-        if k == 1:
+        if k == 1 and self._pen is None:  # (a masked game takes the generic recursion)
             soft = self.robot_model == "soft"
             if belief.shape[-2] > (4 if soft else self._WIDE_MIN_ARGMAX):
                 return self._level_one_wide(state, belief, beta, soft)
@@ -379,7 +402,7 @@ class BeliefSpacePlanner:
         if self._has_terminal:
             q = q.masked_fill(_take(game.terminal, state)[..., None, None, None, None], 0.0)
         b_ = beta if _is_scalar(beta) else beta[..., None, None, None, None]
-        log_pi = torch.log_softmax(b_ * q, dim=-3)  # Eq. 1
+        log_pi = torch.log_softmax(self._masked(b_ * q, state, n_dim=True), dim=-3)  # Eq. 1
         w = (log_pi.exp() * q).sum(-3)  # [*G, N, AR, Θ]
         return q, log_pi, w
 
@@ -588,7 +611,7 @@ class BeliefSpacePlanner:
         theta = torch.as_tensor(theta, dtype=torch.long, device=self.game.device)
         const = isinstance(beta, (int, float)) or (
             isinstance(beta, torch.Tensor) and beta.dim() == 0 and not beta.requires_grad)
-        if self.depth != 1 or not const or state.dim() != 1:
+        if self.depth != 1 or not const or state.dim() != 1 or self._pen is not None:
             w = self.evaluate_grouped(state, belief, beta).w  # [G, N, AR, Θ]
             idx = theta[None, :, None, None].expand(*w.shape[:-1], 1)
             return w.gather(-1, idx).squeeze(-1)
@@ -919,7 +942,7 @@ class BeliefSpacePlanner:
             beta = beta.to(belief.dtype)
         grad = torch.is_grad_enabled() and (
             belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad))
-        if (self._FUSED and self.depth == 1 and not grad and N > 4
+        if (self._FUSED and self.depth == 1 and not grad and N > 4 and self._pen is None
                 and (_is_scalar(beta) or beta.dim() == 1)):
             game = self.game
             AH, AR = game.num_actions_h, game.num_actions_r
@@ -1148,7 +1171,7 @@ class BeliefSpacePlanner:
         dev = self.game.device
         state = torch.as_tensor(state, dtype=torch.long, device=dev)
         action_r = torch.as_tensor(action_r, dtype=torch.long, device=dev)
-        if d == 1 and self.robot_model == "soft" and _is_scalar(beta):
+        if d == 1 and self.robot_model == "soft" and _is_scalar(beta) and self._pen is None:
             if isinstance(beta, torch.Tensor):
                 beta = beta.to(belief.dtype)
             try:

@@ -4,7 +4,10 @@ For every θ at once, value iteration on the joint MDP in which both agents maxi
 shared reward r(·; θ):
 
     Q*(s, a_H, a_R; θ) = r(s, a_H, a_R; θ) + γ Σ_{s'} T(s' | s, a_H, a_R) V*(s'; θ)
-    V*(s; θ)           = max_{a_H, a_R} Q*(s, a_H, a_R; θ)
+    V*(s; θ)           = max_{a_H offered at s, a_R} Q*(s, a_H, a_R; θ)
+
+(a game's ``action_mask_h`` says which human actions a state offers; Q* of an action it
+does not offer is still its backup, finite, and never enters the max).
 
 Terminal states are absorbing with value 0. With γ = 1 the iteration converges only
 when every policy reaches a terminal state; otherwise :class:`PlanningError` is raised.
@@ -69,9 +72,14 @@ def _solve(game: CIRLGame, *, tol: float | None, max_iter: int) -> torch.Tensor:
     if tol is None:
         tol = 1e3 * torch.finfo(game.dtype).eps * scale
     value = torch.zeros(game.num_states, game.num_thetas, dtype=game.dtype, device=game.device)
+    hidden = None
+    if game.action_mask_h is not None:  # [S, AH, 1, 1]: not offered (Q = 0 at terminal rows)
+        hidden = ~(game.action_mask_h | game.terminal[:, None])[:, :, None, None]
     for _ in range(max_iter):
         q = bellman_backup(game, value)
-        new = q.flatten(1, 2).amax(1)  # V*(s; θ) = max over joint actions
+        if hidden is not None:
+            q = q.masked_fill(hidden, -torch.inf)
+        new = q.flatten(1, 2).amax(1)  # V*(s; θ) = max over (offered) joint actions
         delta = float((new - value).abs().max())
         value = new
         if delta <= tol:

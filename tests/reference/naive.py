@@ -45,12 +45,22 @@ class NaiveGame:
         R: R[s][a_h][a_r][θ] rewards.
         terminal: terminal[s] (absorbing, value 0).
         gamma: discount γ.
+        offered: offered[s][a_h], the human actions state s offers (``None``: all); a
+            state offers only these: the human's softmax and the max of value iteration
+            run over them alone.
     """
 
     T: list
     R: list
     terminal: list
     gamma: float
+    offered: list | None = None
+
+    def actions_h(self, s: int) -> list[int]:
+        """The human actions state s offers."""
+        if self.offered is None or self.terminal[s]:
+            return list(range(self.AH))
+        return [a for a in range(self.AH) if self.offered[s][a]]
 
     @property
     def S(self) -> int:
@@ -70,7 +80,7 @@ class NaiveGame:
 
     @classmethod
     def from_arrays(cls, *, reward, transition=None, next_state=None, terminal=None,
-                    gamma: float = 0.9, **_ignored) -> NaiveGame:
+                    gamma: float = 0.9, action_mask_h=None, **_ignored) -> NaiveGame:
         """Build from array-likes (numpy / torch / lists) with the library's shapes:
         ``reward [S, AH, AR, Θ]`` and either ``transition [S, AH, AR, S]`` or a
         deterministic ``next_state [S, AH, AR]`` table."""
@@ -83,7 +93,9 @@ class NaiveGame:
             T = [[[[1.0 if ns[s][ah][ar] == s2 else 0.0 for s2 in range(S)]
                    for ar in range(AR)] for ah in range(AH)] for s in range(S)]
         term = [False] * S if terminal is None else [bool(x) for x in np.asarray(terminal)]
-        return cls(T=T, R=R, terminal=term, gamma=float(gamma))
+        offered = (None if action_mask_h is None
+                   else [[bool(x) for x in row] for row in np.asarray(action_mask_h)])
+        return cls(T=T, R=R, terminal=term, gamma=float(gamma), offered=offered)
 
 
 def random_game_arrays(seed: int, S: int, AH: int, AR: int, TH: int, *,
@@ -172,7 +184,7 @@ def naive_value_iteration(game: NaiveGame, *, tol: float = 1e-15,
 
     for _ in range(max_iter):
         Q = backup(V)
-        newV = [[max(Q[s][ah][ar][th] for ah in range(AH) for ar in range(AR))
+        newV = [[max(Q[s][ah][ar][th] for ah in game.actions_h(s) for ar in range(AR))
                  for th in range(TH)] for s in range(S)]
         delta = max(abs(newV[s][th] - V[s][th]) for s in range(S) for th in range(TH))
         V = newV
@@ -251,10 +263,14 @@ class NaiveBeliefQ:
         return self._q_table(k, s, tuple(b))[aH][aR][th]
 
     def pi_h(self, k: int, aH: int, s: int, b, aR: int, th: int) -> float:
-        """π_Hᵏ(a_H | s, b, a_R, θ) ∝ exp(β Qᵏ) (Eq. 1)."""
+        """π_Hᵏ(a_H | s, b, a_R, θ) ∝ exp(β Qᵏ) (Eq. 1) over the actions s offers (0 for
+        one it does not offer)."""
         table = self._q_table(k, s, tuple(b))
-        col = [self.beta * table[a][aR][th] for a in range(self.game.AH)]
-        return _softmax(col)[aH]
+        acts = self.game.actions_h(s)
+        if aH not in acts:
+            return 0.0
+        col = [self.beta * table[a][aR][th] for a in acts]
+        return _softmax(col)[acts.index(aH)]
 
     def W(self, k: int, s: int, b, aR: int, th: int) -> float:
         """Σ_{a_H} π_Hᵏ(a_H | s, b, a_R, θ) Qᵏ(s, b, a_H, a_R, θ)."""
@@ -274,6 +290,8 @@ class NaiveBeliefQ:
         """updateᵏ(b, s, a_R, a_H)(θ) ∝ π_Hᵏ(a_H | s, b, a_R, θ) b(θ) (Eq. 6)."""
         un = [self.pi_h(k, aH, s, b, aR, th) * b[th] for th in range(self.game.TH)]
         z = sum(un)
+        if z == 0.0 and aH not in self.game.actions_h(s):
+            return tuple(b)  # a masked action: no update (its Q never carries weight)
         return tuple(x / z for x in un)
 
     def soft_robot(self, k: int, s: int, b) -> list[float]:
