@@ -50,8 +50,9 @@ With ``env = "tensors"`` the ``[game]`` section holds the tensors of
 ``next_prob`` for the sparse stochastic form) or ``transition``, optional ``terminal``,
 ``initial``, ``prior``, ``theta_features``, ``gamma``, and optionally
 ``reward_features`` [feature, state, action_h, action_r, theta] with
-``reward_feature_names`` and ``reward_weights``, when ``reward`` may be left out), validated
-the same way as a game built in code.
+``reward_feature_names`` and ``reward_weights``, when ``reward`` may be left out, and
+``action_mask_h`` [state, action_h] of booleans), validated the same way as a game built in
+code.
 """
 
 from __future__ import annotations
@@ -266,7 +267,8 @@ def _toml_value(v) -> str:
 
 _FLOAT_TENSORS = ("reward", "transition", "next_prob", "initial", "prior", "theta_features",
                   "reward_features", "reward_weights")
-_TENSOR_KEYS = (*_FLOAT_TENSORS, "next_state", "terminal", "gamma", "reward_feature_names")
+_TENSOR_KEYS = (*_FLOAT_TENSORS, "next_state", "terminal", "gamma", "reward_feature_names",
+                "action_mask_h")
 
 
 def _nested_shape(v, key: str, where: str, path: str = "") -> tuple[int, ...]:
@@ -320,7 +322,7 @@ def _tensor_params(params: dict, where: str = "<model>") -> dict:
             raise ModelFileError(f"{where}: [game] {k} must be an array, got {v!r}")
         _nested_shape(v, k, where)
         for idx, x in _leaves(v):
-            if k == "terminal":
+            if k in ("terminal", "action_mask_h"):
                 ok = isinstance(x, bool) or (isinstance(x, int) and x in (0, 1))
                 want = "true/false (or 0/1)"
             elif k == "next_state":

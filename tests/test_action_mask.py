@@ -367,3 +367,25 @@ def test_rational_human_model_ignores_masked_actions():
         plans.append(robot.human_log_lik(plan, torch.zeros(3, dtype=torch.long)))
     assert (plans[0][:, 2] == -torch.inf).all()
     torch.testing.assert_close(plans[0][:, :2], plans[1])
+
+
+def test_tensor_model_file_action_mask(tmp_path):
+    from pfhdp_torch import load_model
+    from pfhdp_torch.errors import ModelFileError
+
+    text = ('[game]\nenv = "tensors"\nreward = [[[[0.0]], [[1.0]]], [[[0.0]], [[0.0]]]]\n'
+            'next_state = [[[1], [0]], [[1], [1]]]\nterminal = [false, true]\ngamma = 1.0\n'
+            'action_mask_h = [[true, false], [true, true]]\n')
+    p = tmp_path / "m.toml"
+    p.write_text(text)
+    g = load_model(p).build_game()
+    assert g.action_mask_h.tolist() == [[True, False], [True, True]]
+    assert float(value_iteration(g)[0].max()) == 1.0  # Q of the masked action
+    assert float(BeliefSpacePlanner(g, depth=0).evaluate(
+        torch.tensor([0]), g.prior[None], 1.0).log_pi_h[0, 1].exp()) == 0.0
+    p.write_text(text.replace("[true, false], [true, true]", "[false, false], [true, true]"))
+    with pytest.raises(ModelFileError, match="offers no action at non-terminal state 0"):
+        load_model(p).build_game()
+    p.write_text(text.replace("[true, false]", "[true, 2]"))
+    with pytest.raises(ModelFileError, match=r"action_mask_h must hold true/false"):
+        load_model(p).build_game()

@@ -275,3 +275,20 @@ def test_digest_helper_sees_a_changed_tensor():
     r[0, 0, 0, 0] += 1e-7
     h = CIRLGame.from_tensors(reward=r, next_state=g.next_state[..., 0])
     assert game_digest(h)["reward"]["sha256"] != d["reward"]["sha256"]
+
+
+def test_random_layout_with_tile_types():
+    from pfhdp_torch.envs.maze import random_layout
+
+    plain = random_layout(9, 9, seed=4)
+    typed = random_layout(9, 9, seed=4, tiles="ab", tile_fraction=0.5)
+    # the same walls and goal; some free cells typed a or b, the rest free
+    for p, t in zip(plain, typed):
+        for cp, ct in zip(p, t):
+            assert ct == cp or (cp == "." and ct in "ab")
+    letters = "".join(typed)
+    assert "a" in letters and "b" in letters
+    g = make_maze(typed, theta_tiles=["a", "b"])
+    assert g.num_thetas == 4 and g.meta["tile_types"] == ("a", "b")
+    with pytest.raises(ValueError, match="distinct lowercase letters"):
+        random_layout(5, 5, tiles="aA")

@@ -401,17 +401,25 @@ def _check_tiles(tile_costs, theta_tiles, costly_tile_cost, types: tuple[str, ..
     return costs
 
 
-def random_layout(rows: int, cols: int, *, seed: int = 0, wall_fraction: float = 0.25
-                  ) -> list[str]:
+def random_layout(rows: int, cols: int, *, seed: int = 0, wall_fraction: float = 0.25,
+                  tiles: str = "", tile_fraction: float = 0.3) -> list[str]:
     """A random maze layout (ASCII rows) for synthetic data: a walled border, interior
     walls with probability ``wall_fraction``, one goal; free cells cut off from the goal
-    become walls, so every free cell can reach it.
+    become walls, so every free cell can reach it. With ``tiles``, each free non-goal
+    cell is of a tile type with probability ``tile_fraction``, the type uniform among
+    ``tiles`` (drawn after the walls and the goal, so the layout without tiles is the same).
 
     Args:
         rows, cols: the layout's size including the border (≥ 3).
-        seed: seed of the ``torch.Generator`` drawing walls and the goal.
+        seed: seed of the ``torch.Generator`` drawing walls, the goal and the tiles.
         wall_fraction: probability ∈ [0, 1) that an interior cell is a wall.
+        tiles: tile letters (e.g. ``"abc"``), distinct lowercase letters.
+        tile_fraction: probability ∈ [0, 1] that a free non-goal cell gets a type.
     """
+    if any(ch not in _TILES for ch in tiles) or len(set(tiles)) != len(tiles):
+        raise ValueError(f"tiles must be distinct lowercase letters, got {tiles!r}")
+    if not 0 <= tile_fraction <= 1:
+        raise ValueError(f"tile_fraction must lie in [0, 1], got {tile_fraction}")
     if rows < 3 or cols < 3:
         raise ValueError(f"a layout needs at least 3×3 cells (border included), got "
                          f"{rows}×{cols}")
@@ -439,6 +447,11 @@ def random_layout(rows: int, cols: int, *, seed: int = 0, wall_fraction: float =
     for r in range(rows):
         out.append("".join("G" if (r, c) == goal else "." if (r, c) in seen else "#"
                            for c in range(cols)))
+    if tiles:
+        typed = torch.rand(rows, cols, generator=g) < tile_fraction
+        kind = torch.randint(len(tiles), (rows, cols), generator=g)
+        out = ["".join(tiles[int(kind[r, c])] if ch == "." and typed[r, c] else ch
+                       for c, ch in enumerate(row)) for r, row in enumerate(out)]
     return out
 
 
