@@ -42,7 +42,8 @@ A model file has the sections below; every key is optional except ``game.env``::
 
 A maze (:func:`~pfhdp_torch.envs.make_maze`, docs/datasets.md) is ``env = "maze-v0"``
 with ``layout = ["#####", "#S.G#", "#####"]`` and optional ``step_cost``, ``goal_reward``,
-``slip``, ``allow_stay``, ``gamma``, ``goals``/``starts`` (``[[row, col], …]``), tile
+``slip``, ``allow_stay``, ``wall_moves`` (``"mask"``: a move into a wall is not offered,
+the default; ``"stay"``: it leaves the person in place), ``gamma``, ``goals``/``starts`` (``[[row, col], …]``), tile
 costs in ``[game.tile_costs]`` (``a = 2.0``) and ``theta_tiles = ["a", "b"]`` with
 ``costly_tile_cost``. A feature name with a dot is a dotted key in ``[reward]``
 (``tile_cost.a = 2.0``, or quoted ``"tile_cost.a" = 2.0``).
@@ -52,8 +53,9 @@ With ``env = "tensors"`` the ``[game]`` section holds the tensors of
 ``next_prob`` for the sparse stochastic form) or ``transition``, optional ``terminal``,
 ``initial``, ``prior``, ``theta_features``, ``gamma``, and optionally
 ``reward_features`` [feature, state, action_h, action_r, theta] with
-``reward_feature_names`` and ``reward_weights``, when ``reward`` may be left out), validated
-the same way as a game built in code.
+``reward_feature_names`` and ``reward_weights``, when ``reward`` may be left out, and
+``action_mask_h`` [state, action_h] of booleans), validated the same way as a game built in
+code.
 """
 
 from __future__ import annotations
@@ -299,7 +301,8 @@ def _toml_value(v) -> str:
 
 _FLOAT_TENSORS = ("reward", "transition", "next_prob", "initial", "prior", "theta_features",
                   "reward_features", "reward_weights")
-_TENSOR_KEYS = (*_FLOAT_TENSORS, "next_state", "terminal", "gamma", "reward_feature_names")
+_TENSOR_KEYS = (*_FLOAT_TENSORS, "next_state", "terminal", "gamma", "reward_feature_names",
+                "action_mask_h")
 
 
 def _nested_shape(v, key: str, where: str, path: str = "") -> tuple[int, ...]:
@@ -353,7 +356,7 @@ def _tensor_params(params: dict, where: str = "<model>") -> dict:
             raise ModelFileError(f"{where}: [game] {k} must be an array, got {v!r}")
         _nested_shape(v, k, where)
         for idx, x in _leaves(v):
-            if k == "terminal":
+            if k in ("terminal", "action_mask_h"):
                 ok = isinstance(x, bool) or (isinstance(x, int) and x in (0, 1))
                 want = "true/false (or 0/1)"
             elif k == "next_state":
