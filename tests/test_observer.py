@@ -65,7 +65,9 @@ def test_observer_game_reward_and_transitions():
 
 def _naive(game, beta, lam):
     arrays = {"reward": game.reward.numpy(), "transition": game.transition.numpy(),
-              "terminal": game.terminal.numpy(), "gamma": game.gamma}
+              "terminal": game.terminal.numpy(), "gamma": game.gamma,
+              "action_mask_h": (None if game.action_mask_h is None
+                                else game.action_mask_h.numpy())}
     ng = NaiveGame.from_arrays(**arrays)
     return NaiveBeliefQ(ng, naive_value_iteration(ng), beta, robot_model="soft",
                         soft_rationality=lam)
@@ -118,7 +120,8 @@ def test_a_costlier_wrong_guess_makes_her_more_informative():
                             _pi(g, 0, w)[live, :, 0, :].log())  # the learner's Eq. 6
         true = torch.arange(g.num_thetas)
         p_true = post[:, :, true]  # [S, AH, Θ]: b'(θ) at the true θ
-        return float((pi * p_true).sum(1).mean())
+        # (an action a state does not offer has π = 0 and no posterior)
+        return float(torch.where(pi > 0, pi * p_true, 0.0).sum(1).mean())
 
     vals = [informativeness(w) for w in (0.0, 1.0, 4.0)]
     assert vals[0] < vals[1] < vals[2], vals
