@@ -42,7 +42,8 @@ def mazes(tmp_path_factory):
     for m in range(2):
         name = f"m{m}"
         cfg = parse_model({"name": name, "game": {
-            "env": "maze-v0", "layout": random_layout(6, 6, seed=m), "slip": 0.1},
+            "env": "maze-v0", "layout": random_layout(6, 6, seed=m), "slip": 0.1,
+            "wall_moves": "stay"},  # the reading these checks were sized on
             "human": {"depth": 0}})
         (d / "models" / f"{name}.toml").write_text(cfg.to_toml())
         games[name] = cfg.build_game(torch.float64)

@@ -27,7 +27,8 @@ def _dataset(depth, seed, walks=200):
     for m in range(2):
         name = f"m{m}"
         cfgs[name] = parse_model({"name": name, "game": {
-            "env": "maze-v0", "layout": random_layout(8, 8, seed=10 * seed + m), "slip": 0.1},
+            "env": "maze-v0", "layout": random_layout(8, 8, seed=10 * seed + m), "slip": 0.1,
+            "wall_moves": "stay"},  # the reading these data sizes were chosen on
             "human": {"depth": depth}})
         games[name] = cfgs[name].build_game(torch.float64)
         trs += boltzmann_walks(games[name], 1.0, depth=depth, num_walks=walks, max_steps=40,
