@@ -389,3 +389,19 @@ def test_tensor_model_file_action_mask(tmp_path):
     p.write_text(text.replace("[true, false]", "[true, 2]"))
     with pytest.raises(ModelFileError, match=r"action_mask_h must hold true/false"):
         load_model(p).build_game()
+
+
+@pytest.mark.parametrize("depth", [0, 1])
+def test_all_optimal_compares_with_offered_actions_only(depth):
+    """A masked action with the highest Q does not make the offered best action
+    'suboptimal' in the exact path's all-optimal check."""
+    from pfhdp_torch.inference.exact import ExactLikelihood
+
+    reward = torch.tensor([[[[0.0]], [[-1.0]], [[5.0]]], [[[0.0]], [[0.0]], [[0.0]]]],
+                          dtype=F64)  # state 0: a_H = 2 pays most but is not offered
+    ns = torch.tensor([[[1], [1], [1]], [[1], [1], [1]]])
+    mask = torch.tensor([[True, True, False], [True, True, True]])
+    game = CIRLGame.from_tensors(reward=reward, next_state=ns, terminal=torch.tensor(
+        [False, True]), gamma=1.0, action_mask_h=mask)
+    tr = Trace("t", torch.tensor([0]), torch.zeros(1, dtype=torch.long), torch.tensor([0]))
+    assert ExactLikelihood(TraceSet([tr], game), depth=depth).all_optimal(1.0) == (True, 1.0)

@@ -329,8 +329,9 @@ class ExactLikelihood:
             if self.depth == 0:
                 q = self._q_rows.masked_fill(~self._valid_u[..., None], -math.inf)
                 q = q[self._row_of_move]  # [move, AH, Θ]
-            else:
-                q = self._planner_rows(bm, "q")
+            else:  # (an action the state does not offer is never the best)
+                q = self._planner_rows(bm, "q").masked_fill(~self._valid_a[..., None],
+                                                            -math.inf)
             chosen = q.gather(1, self.packed.actions_h[:, None, None].expand(
                 q.shape[0], 1, q.shape[2])).squeeze(1)  # [move, Θ]
             best = q.amax(1)
