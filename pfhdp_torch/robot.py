@@ -26,6 +26,7 @@ from torch import nn
 
 from ._numerics import MAX_RATIONALITY, constant_exp, tie_tolerance
 from .planning import ActionPlan, BeliefQ, BeliefSpacePlanner, bayes_update, first_argmax
+from .planning.belief_q import check_rationality
 
 __all__ = ["REFERENCE_SOFT_RATIONALITY", "SOFT_BEST_PROBABILITY", "BayesianRobot",
            "gather_action_r", "soft_rationality_for"]
@@ -39,7 +40,8 @@ class BayesianRobot(nn.Module):
     Args:
         planner: the belief-space planner (game, depth, Q*).
         beta_r: β_R, the rationality the robot ascribes to the human (Eq. 1 inside Eqs. 4, 6).
-        soft_rationality: λ_R of the soft robot policy (Eq. 11), used by the tracker.
+        soft_rationality: λ_R of the soft robot policy (Eq. 11), used by the tracker: a
+            number, or a 0-d tensor that may require grad.
         human_model: ``"boltzmann"`` (Eq. 1) or ``"rational"`` (argmax, reset to prior).
         robot_model: the model of the robot inside the modelled human's planning
             (``"soft"`` with λ_R = ``soft_rationality``, or ``"argmax"``; docs/model.md
@@ -60,14 +62,17 @@ class BayesianRobot(nn.Module):
         super().__init__()
         if human_model not in _HUMAN_MODELS:
             raise ValueError(f"human_model must be one of {_HUMAN_MODELS}, got {human_model!r}")
-        for name, v in (("beta_r", beta_r), ("soft_rationality", soft_rationality)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(beta_r, (int, float)) and math.isfinite(beta_r) and beta_r > 0):
+            raise ValueError(f"beta_r must be a finite number > 0, got {beta_r!r}")
+        soft_rationality = check_rationality(soft_rationality, "soft_rationality",
+                                             planner.game.dtype)
         if robot_model is not None:
             planner = planner.with_robot_model(robot_model, soft_rationality)
         self.planner = planner
         self.human_model = human_model
-        self.soft_rationality = float(soft_rationality)
+        #: λ_R: a float, or a 0-d tensor (in the graph of a fit's λ_R; Eq. 11 then
+        #: differentiates in it — give the planner the same tensor for her planning)
+        self.soft_rationality = soft_rationality
         log_beta = torch.tensor(math.log(beta_r), dtype=planner.game.dtype,
                                 device=planner.game.device)
         if learn_beta:

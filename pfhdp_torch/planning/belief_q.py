@@ -25,6 +25,14 @@ either way (:class:`~pfhdp_torch.robot.BayesianRobot`). Terminal states have Q =
 in the argmax break to the lowest action index (utilities within a few ulps of the
 maximum count as ties).
 
+Gradients (docs/model.md §7.1). β, λ_R (``soft_rationality`` as a 0-d tensor) and the
+game's reward (``game.reward`` in the autograd graph, Q* then differentiated at its fixed
+point by :func:`~.value_iteration.value_iteration`) may all require grad. While any of
+them does (and grad mode is on) the planner takes its differentiable path: the generic
+recursion of :meth:`BeliefSpacePlanner._level` at every level, leaf tables rebuilt per
+evaluation and never the in-place fused, compact or cached-table paths. Otherwise the
+fast paths and their numbers are unchanged.
+
 Cost: the successor expansion multiplies the batch by A_H · A_R · K per level (K the
 number of successors), so depth d costs O((A_H A_R K)^d); the leaf tables
 (Q*, π_H⁰, W⁰) are precomputed once per β so depth 1 is a gather plus one small
@@ -184,24 +192,23 @@ class BeliefSpacePlanner:
         qstar: precomputed Q* ``[state, action_h, action_r, theta]`` (else solved here).
         robot_model: the human's model of the robot's next actions inside the recursion:
             ``"soft"`` (π_R = softmax(λ_R · util), the tracker's robot) or ``"argmax"``.
-        soft_rationality: λ_R of the soft robot model (ignored by ``"argmax"``).
+        soft_rationality: λ_R of the soft robot model (ignored by ``"argmax"``): a number,
+            or a 0-d tensor that may require grad (then the planner takes its
+            differentiable path, see the module docstring).
     """
 
     def __init__(self, game: CIRLGame, *, depth: int = 1, qstar: torch.Tensor | None = None,
-                 robot_model: str = DEFAULT_ROBOT_MODEL, soft_rationality: float = 20.0):
+                 robot_model: str = DEFAULT_ROBOT_MODEL,
+                 soft_rationality: float | torch.Tensor = 20.0):
         if not isinstance(depth, int) or isinstance(depth, bool) or depth < 0:
             raise PlanningError(f"depth must be an integer ≥ 0, got {depth!r}")
         if robot_model not in ROBOT_MODELS:
             raise PlanningError(f"robot_model must be one of {ROBOT_MODELS}, got {robot_model!r}")
-        lam = soft_rationality
-        if not (isinstance(lam, (int, float)) and not isinstance(lam, bool)
-                and math.isfinite(lam) and lam > 0):
-            raise PlanningError(
-                f"soft_rationality must be a finite number > 0, got {soft_rationality!r}")
         self.game = game
         self.depth = depth
         self.robot_model = robot_model
-        self.soft_rationality = float(soft_rationality)
+        self.soft_rationality = check_rationality(soft_rationality, "soft_rationality",
+                                                  game.dtype, PlanningError)
         self.qstar = (value_iteration(game) if qstar is None
                       else qstar.to(device=game.device, dtype=game.dtype))
         if self.qstar.shape != game.reward.shape:
@@ -209,11 +216,24 @@ class BeliefSpacePlanner:
                 f"qstar must have shape {tuple(game.reward.shape)} "
                 f"[state, action_h, action_r, theta], got {tuple(self.qstar.shape)}"
             )
+        # Q* in the autograd graph (a reward that requires grad): the differentiable path
+        self._qstar_in_graph = self.qstar.requires_grad or game.reward.requires_grad
         self._leaf_cache: dict[float, _LeafTables] = {}
         self._grad_entry = None  # (β tensor, its tables) within one evaluate_grouped call
         self._has_terminal = bool(game.terminal.any())
         # row of W⁰(s', ·) in the flattened [state · action_r, theta] table, per successor
         self._succ_rows = game.next_state * game.num_actions_r  # [S, AH, AR, K]
+
+    def in_graph(self, beta=None, belief: torch.Tensor | None = None) -> bool:
+        """Whether an evaluation takes the differentiable path: grad mode is on and β, the
+        belief, λ_R, the reward or Q* requires grad (see the module docstring)."""
+        if not torch.is_grad_enabled():
+            return False
+        lam = self.soft_rationality
+        return bool(self._qstar_in_graph
+                    or (isinstance(lam, torch.Tensor) and lam.requires_grad)
+                    or (isinstance(beta, torch.Tensor) and beta.requires_grad)
+                    or (belief is not None and belief.requires_grad))
 
     @property
     def has_terminal(self) -> bool:
@@ -229,7 +249,7 @@ class BeliefSpacePlanner:
         robot model)."""
         rm = self.robot_model if robot_model is None else robot_model
         lam = self.soft_rationality if soft_rationality is None else soft_rationality
-        if rm == self.robot_model and float(lam) == self.soft_rationality:
+        if rm == self.robot_model and _same_rationality(lam, self.soft_rationality):
             return self
         new = BeliefSpacePlanner(self.game, depth=self.depth, qstar=self.qstar,
                                  robot_model=rm, soft_rationality=lam)
@@ -246,13 +266,14 @@ class BeliefSpacePlanner:
         return entry.log_pi, entry.w
 
     def _leaf_entry(self, beta):
-        if isinstance(beta, torch.Tensor) and beta.requires_grad:
-            # a 0-d β in the graph: the tables of every state, built once per evaluation (a
-            # table over S states is cheaper than one per (state, belief) row); never
-            # reused across calls, whose β may have been changed in place
+        if (isinstance(beta, torch.Tensor) and beta.requires_grad) or (
+                self._qstar_in_graph and torch.is_grad_enabled()):
+            # a 0-d β (or Q*) in the graph: the tables of every state, built once per
+            # evaluation (a table over S states is cheaper than one per (state, belief)
+            # row); never reused across calls, whose β may have been changed in place
             hit = self._grad_entry
-            if hit is None or hit[0] is not beta:
-                b = beta.to(self.qstar.dtype)
+            if hit is None or not _same_rationality(hit[0], beta):
+                b = beta.to(self.qstar.dtype) if isinstance(beta, torch.Tensor) else float(beta)
                 log_pi = torch.log_softmax(b * self.qstar, dim=1)
                 pi = log_pi.exp()
                 w = (pi * self.qstar).sum(1)
@@ -339,7 +360,7 @@ class BeliefSpacePlanner:
         """
         if k == 0:
             return self._leaf(state, beta, need_q)
-        if k == 1:
+        if k == 1 and not self.in_graph(beta, belief):
             soft = self.robot_model == "soft"
             if belief.shape[-2] > (4 if soft else self._WIDE_MIN_ARGMAX):
                 return self._level_one_wide(state, belief, beta, soft)
@@ -588,7 +609,7 @@ class BeliefSpacePlanner:
         theta = torch.as_tensor(theta, dtype=torch.long, device=self.game.device)
         const = isinstance(beta, (int, float)) or (
             isinstance(beta, torch.Tensor) and beta.dim() == 0 and not beta.requires_grad)
-        if self.depth != 1 or not const or state.dim() != 1:
+        if self.depth != 1 or not const or state.dim() != 1 or self.in_graph(beta, belief):
             w = self.evaluate_grouped(state, belief, beta).w  # [G, N, AR, Θ]
             idx = theta[None, :, None, None].expand(*w.shape[:-1], 1)
             return w.gather(-1, idx).squeeze(-1)
@@ -917,8 +938,7 @@ class BeliefSpacePlanner:
             action_r = torch.as_tensor(action_r, dtype=torch.long, device=dev).expand(G)
         if isinstance(beta, torch.Tensor):
             beta = beta.to(belief.dtype)
-        grad = torch.is_grad_enabled() and (
-            belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad))
+        grad = self.in_graph(beta, belief)
         if (self._FUSED and self.depth == 1 and not grad and N > 4
                 and (_is_scalar(beta) or beta.dim() == 1)):
             game = self.game
@@ -1148,7 +1168,8 @@ class BeliefSpacePlanner:
         dev = self.game.device
         state = torch.as_tensor(state, dtype=torch.long, device=dev)
         action_r = torch.as_tensor(action_r, dtype=torch.long, device=dev)
-        if d == 1 and self.robot_model == "soft" and _is_scalar(beta):
+        if (d == 1 and self.robot_model == "soft" and _is_scalar(beta)
+                and not self.in_graph(beta, belief)):
             if isinstance(beta, torch.Tensor):
                 beta = beta.to(belief.dtype)
             try:
@@ -1325,6 +1346,30 @@ def _take(table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``table[idx]`` for a long index tensor of any shape (rows of the first dim);
     ``index_select`` on the flattened index is cheaper than advanced indexing."""
     return table.index_select(0, idx.reshape(-1)).view(idx.shape + table.shape[1:])
+
+
+def check_rationality(value, name: str, dtype: torch.dtype, error=ValueError):
+    """A rationality (λ_R): a finite number > 0 (returned as a float) or a 0-d floating
+    tensor with a finite positive value (returned in ``dtype``, in its autograd graph)."""
+    if isinstance(value, torch.Tensor):
+        ok = (value.dim() == 0 and value.is_floating_point()
+              and bool(torch.isfinite(value.detach())) and float(value.detach()) > 0)
+        if not ok:
+            raise error(f"{name} must be a finite number > 0 or a 0-d tensor holding one, "
+                        f"got {value!r}")
+        return value.to(dtype)
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0):
+        raise error(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _same_rationality(a, b) -> bool:
+    """The same λ_R (or β): equal numbers, or the same tensor object (a tensor may be in a
+    graph or change in place, so only identity counts)."""
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        return a is b
+    return float(a) == float(b)
 
 
 def _is_scalar(beta) -> bool:
