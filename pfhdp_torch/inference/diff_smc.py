@@ -129,6 +129,9 @@ class DifferentiableSMCFilter(BatchedSMCFilter):
             or ``"soft"`` (both biased, for comparison).
         soft_mixing: α of soft resampling: ancestors are drawn from α w̄ + (1 − α)/N and
             reweighted by w̄_a / (α w̄_a + (1 − α)/N).
+        move: the exact resample-move (:class:`~pfhdp_torch.tracker.ResampleMove`) or
+            ``None``. Its Metropolis–Hastings step cannot carry gradients; see
+            :meth:`_move` for the gradient it gives.
 
     Attributes:
         log_evidence: log Ẑ_t = log (1/N Σ_i W_t^i), ``[batch]``, in the graph.
@@ -138,13 +141,13 @@ class DifferentiableSMCFilter(BatchedSMCFilter):
     def __init__(self, model, guide, num_particles: int, batch_size: int, *,
                  generators: Sequence[torch.Generator], ess_threshold: float = 1.0,
                  dtype: torch.dtype = torch.float32, resampling: str = "scibior-wood",
-                 soft_mixing: float = 0.5):
+                 soft_mixing: float = 0.5, move=None):
         if resampling not in RESAMPLING:
             raise ValueError(f"resampling must be one of {RESAMPLING}, got {resampling!r}")
         if not 0 < soft_mixing <= 1:
             raise ValueError(f"soft_mixing must lie in (0, 1], got {soft_mixing!r}")
         super().__init__(model, guide, num_particles, batch_size, generators=generators,
-                         ess_threshold=ess_threshold, dtype=dtype)
+                         ess_threshold=ess_threshold, dtype=dtype, move=move)
         self.resampling = resampling
         self.soft_mixing = float(soft_mixing)
         # log Ẑ = offset + logsumexp(state._log_weights); offset is a stop-gradient shift
@@ -172,6 +175,31 @@ class DifferentiableSMCFilter(BatchedSMCFilter):
         shift = lse.detach()  # stop-gradient shift: same gradients, no underflow
         self._offset = self._offset + shift
         self.state._log_weights = lw - shift
+
+    def _move(self) -> None:
+        """The parent's resample-move, then (in grad mode) each particle's path replayed in
+        the autograd graph from its anchor b_R⁽⁰⁾ (:meth:`TrackerModel.replay`).
+
+        The gradient it gives: the move's random choices — proposals, accept decisions and
+        so the anchors b_R⁽⁰,ⁱ⁾ — are held fixed, and every particle's beliefs b_R⁽ᵗ,ⁱ⁾ and
+        the modelled human's log-likelihood at them are differentiated along the replayed
+        path (in λ_R, the reward weights, β_R). That is the derivative of the seeded
+        function wherever no accept decision flips (tested against finite differences of
+        it). It is biased as an estimate of the gradient of the exact filter: the
+        acceptance probability depends on the parameters and its score term is dropped
+        (the Ścibior–Wood correction covers the resampling only)."""
+        super()._move()
+        if not torch.is_grad_enabled() or self.state["b_anchor"].shape[-1] < 2:
+            return
+        t = self.num_steps - 1
+        states = torch.stack(self._hist_s[:t + 1], 1)  # [batch, time]
+        actions_r = torch.stack(self._hist_ar[:t + 1], 1)
+        z = self.state["b_anchor"]
+        actions_h = (torch.stack(self._hist_ah[:t], 1) if t > 0
+                     else torch.zeros(self.batch_size, 0, dtype=torch.long, device=z.device))
+        b, hl, _ = self.model.replay(z.detach(), states, actions_r, actions_h)
+        dict.__setitem__(self.state, "b_R", b)
+        dict.__setitem__(self.state, "human_log_lik", hl)
 
     # resampling in the graph: the parent's systematic resampling with two hooks
     _grad_resampling = True
@@ -215,17 +243,18 @@ class DifferentiableTracker(BeliefTracker):
         ess_threshold, backend: as :class:`~pfhdp_torch.tracker.BeliefTracker` (both
             backends keep the graph: ``"fused"`` runs the model code directly, ``"pyro"``
             through ``SMCFilter.step``).
-        resampling, soft_mixing: as :class:`DifferentiableSMCFilter`.
+        resampling, soft_mixing, move: as :class:`DifferentiableSMCFilter` (``move``
+            needs ``kappa=None``).
     """
 
     def __init__(self, robot: BayesianRobot, *, num_particles: int = 100,
                  kappa: float | None = 200.0, jitter_floor: float = 1e-3,
                  prior_concentration: float | None = None, ess_threshold: float = 1.0,
                  backend: str = "fused", resampling: str = "scibior-wood",
-                 soft_mixing: float = 0.5):
+                 soft_mixing: float = 0.5, move=None):
         super().__init__(robot, num_particles=num_particles, kappa=kappa,
                          jitter_floor=jitter_floor, prior_concentration=prior_concentration,
-                         ess_threshold=ess_threshold, backend=backend)
+                         ess_threshold=ess_threshold, backend=backend, move=move)
         if resampling not in RESAMPLING:
             raise ValueError(f"resampling must be one of {RESAMPLING}, got {resampling!r}")
         self.resampling = resampling
@@ -255,7 +284,7 @@ class DifferentiableTracker(BeliefTracker):
         return DifferentiableSMCFilter(
             self.model, self.guide, self.num_particles, batch_size, generators=generators,
             ess_threshold=self.ess_threshold, dtype=self.robot.game.dtype,
-            resampling=self.resampling, soft_mixing=self.soft_mixing,
+            resampling=self.resampling, soft_mixing=self.soft_mixing, move=self.move,
         )
 
     def predict_with(self, state, belief_r, robot):

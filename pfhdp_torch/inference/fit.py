@@ -39,7 +39,8 @@ from ..config import ModelConfig
 from ..errors import FitError, RationalityUnidentifiedWarning
 from ..planning import BeliefSpacePlanner, value_iteration
 from .likelihood import group_log_likelihood
-from .model import BetaModel, TrackerSettings
+from .model import BetaModel, TrackerSettings, tracker_settings
+from .model import uniform_setting as _uniform
 from .traces import TraceSet
 
 __all__ = ["METHODS", "FitResult", "build_beta_model", "fit_beta"]
@@ -239,23 +240,16 @@ class FitResult:
 
 
 # ------------------------------------------------------------------ building
-def _uniform(traces: TraceSet, section: str, key: str, default):
-    vals = {t.trace_id: getattr(t, section).get(key) for t in traces}
-    given = {v for v in vals.values() if v is not None}
-    if len(given) > 1:
-        raise FitError(f"the traces disagree on {section}.{key} ({sorted(given)}); fit traces "
-                       "recorded with one setting together")
-    return given.pop() if given else default
-
-
 def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = False,
                      per_person: bool = False, share_beta: bool = False,
                      prior_loc: float = 0.0, prior_scale: float = 1.0,
-                     num_particles: int | None = None, tracker: TrackerSettings | None = None,
+                     num_particles: int | None = None,
+                     tracker: TrackerSettings | str | None = None,
                      seed: int = 0, qstar: torch.Tensor | None = None) -> BetaModel:
     """The :class:`~.model.BetaModel` of a model file and traces: the human's depth from
-    ``cfg``; the robot's settings and the human's tracker settings from the traces'
-    metadata where recorded, else from ``cfg``.
+    ``cfg``; the robot's settings from the traces' metadata where recorded, else from
+    ``cfg``; the human's tracker from :func:`~.model.tracker_settings` (``tracker=None``:
+    the model file's, rejuvenation included; ``"exact"``: b_H = b_R exactly).
 
     When nothing in the likelihood depends on the human's tracker (depth 0, |Θ| = 1 or a
     one-action robot) the model is an :class:`~.exact.ExactBetaModel`: no tracker, moves
@@ -291,19 +285,7 @@ def build_beta_model(traces: TraceSet, cfg: ModelConfig, *, theta_known: bool = 
     from ..robot import BayesianRobot
 
     robot = BayesianRobot(plan_r, beta_r=float(beta_r[0]), soft_rationality=lam, human_model=hm)
-    if tracker is None:
-        kappa = _uniform(traces, "tracker", "kappa", cfg.tracker.kappa)
-        pc = _uniform(traces, "tracker", "prior_concentration", cfg.tracker.prior_concentration)
-        n = num_particles or _uniform(traces, "tracker", "num_particles",
-                                      cfg.tracker.num_particles)
-        tracker = TrackerSettings(
-            num_particles=int(n), kappa=kappa or None,
-            jitter_floor=_uniform(traces, "tracker", "jitter_floor", cfg.tracker.jitter_floor),
-            prior_concentration=pc or None, seed=seed)
-        if tracker.prior_concentration is not None:
-            raise FitError("traces recorded with a Dirichlet prior around the human's initial "
-                           "guess (prior_concentration > 0) need that guess: pass "
-                           "tracker=TrackerSettings(initial_guess=...)")
+    tracker = tracker_settings(traces, cfg, tracker, num_particles=num_particles, seed=seed)
     return BetaModel(traces, plan_h, robot, tracker=tracker, beta_r=beta_r,
                      theta_known=theta_known, per_person=per_person, share_beta=share_beta,
                      prior_loc=prior_loc, prior_scale=prior_scale)

@@ -81,8 +81,31 @@ def trace_groups(traces: TraceSet, cfg: ModelConfig, *, share_beta: bool = False
                           tracker=tracker, num_particles=num_particles)]
 
 
-def trace_log_likelihood(traces: TraceSet, cfg: ModelConfig, beta, *, share_beta: bool = False,
-                         theta_known: bool = False, tracker: TrackerSettings | None = None,
+_PARAM_CACHE: OrderedDict = OrderedDict()
+
+
+def _cached_likelihood(traces: TraceSet, cfg, names: tuple[str, ...], **kw):
+    """The :class:`~.likelihoods.ParamLikelihood` of (traces, cfg, names, options), built once
+    and reused while the same TraceSet object is alive."""
+    from .likelihoods import build_likelihood
+
+    text = (cfg.to_toml() if isinstance(cfg, ModelConfig)
+            else tuple((k, c.to_toml()) for k, c in cfg.items()))
+    key = (id(traces), text, names, tuple((k, repr(v)) for k, v in sorted(kw.items())))
+    hit = _PARAM_CACHE.get(key)
+    if hit is not None and hit[0]() is traces:
+        _PARAM_CACHE.move_to_end(key)
+        return hit[1]
+    lik = build_likelihood(traces, cfg, names, **kw)
+    _PARAM_CACHE[key] = (weakref.ref(traces), lik)
+    while len(_PARAM_CACHE) > _CACHE_SIZE:
+        _PARAM_CACHE.popitem(last=False)
+    return lik
+
+
+def trace_log_likelihood(traces: TraceSet, cfg: ModelConfig, beta=None, *,
+                         params=None, share_beta: bool = False,
+                         theta_known: bool = False, tracker: TrackerSettings | str | None = None,
                          num_particles: int | None = None, seed: int | None = 0
                          ) -> torch.Tensor:
     """log p(all recorded human actions | β), θ̂ marginalised when unknown (docs/model.md §7).
@@ -101,11 +124,20 @@ def trace_log_likelihood(traces: TraceSet, cfg: ModelConfig, beta, *, share_beta
         cfg: the model file (game, the human's depth and robot model, tracker defaults);
             for traces of several games ``{game key: ModelConfig}`` (then the likelihood
             must need no tracker: docs/datasets.md).
-        beta: β > 0: a float or a 0-d tensor (it may require grad).
+        beta: β > 0: a float or a 0-d tensor (it may require grad); with ``params`` it
+            may be left out (then ``params["beta"]`` or the model file's β).
+        params: ``{name: 0-d tensor}`` of parameters of the human model to evaluate at
+            (``beta``, ``robot.soft_rationality``, ``reward.<feature>``; docs/model.md
+            §7.1): the result is differentiable in every one, through value iteration,
+            the depth-d planner, the soft robot and the tracker
+            (:func:`~.likelihoods.build_likelihood`). Names left out keep the model
+            file's values. ``None``: the β-only likelihood as before.
         share_beta: β_R = β (β then flows through the tracker); else β_R is the traces'
             recorded robot setting and the tracker runs once.
         theta_known: condition on the traces' recorded θ̂ instead of marginalising it.
-        tracker, num_particles: the fit's tracker (default: the traces' recorded settings).
+        tracker, num_particles: the fit's tracker: ``None`` the model file's
+            (:func:`~.model.tracker_settings`), ``"exact"`` (b_H = b_R exactly), or a
+            :class:`~.model.TrackerSettings`.
         seed: the tracker's random numbers with ``share_beta`` (see
             :func:`group_log_likelihood`; ``None``: fresh ones per call).
     Returns:
@@ -127,6 +159,19 @@ def trace_log_likelihood(traces: TraceSet, cfg: ModelConfig, beta, *, share_beta
         >>> log_beta.grad
     """
     dtype = next(iter(traces.games.values())).dtype
+    if params is not None:
+        values = dict(params)
+        if beta is not None:
+            if "beta" in values:
+                raise ValueError("give beta either as the argument or in params, not both")
+            values["beta"] = beta
+        names = tuple(sorted(values, key=lambda n: (n != "beta", n)))
+        lik = _cached_likelihood(traces, cfg, names, share_beta=share_beta,
+                                 theta_known=theta_known, tracker=tracker,
+                                 num_particles=num_particles)
+        return lik.log_marginal(lik.log_lik_table(values, seed=seed)).sum()
+    if beta is None:
+        raise ValueError("trace_log_likelihood needs beta (or params)")
     if isinstance(beta, torch.Tensor):
         if beta.dim() != 0:
             raise ValueError(f"beta must be a float or a 0-d tensor, got shape "

@@ -39,7 +39,8 @@ from .traces import TraceSet
 if TYPE_CHECKING:  # Pyro and the robot load only where the model is run
     from ..robot import BayesianRobot
 
-__all__ = ["BetaModel", "MultiGameBetaModel", "TrackerSettings", "human_log_lik"]
+__all__ = ["BetaModel", "MultiGameBetaModel", "TrackerSettings", "human_log_lik",
+           "tracker_settings", "uniform_setting"]
 
 
 def theta_log_marginal(table: torch.Tensor, log_prior: torch.Tensor,
@@ -96,6 +97,9 @@ class TrackerSettings:
             default; ``"stop-gradient"`` and ``"soft"`` are biased, for comparison).
         enumerate_atoms: with atoms and no jitter, enumerate them exactly (True) or run
             the particle filter all the same (False; for checks of the SMC gradients).
+        move: the exact resample-move rejuvenation
+            (:class:`~pfhdp_torch.tracker.ResampleMove`, needs ``kappa=None``), or ``None``.
+        ess_threshold: resample when ESS < threshold · N_b (1: every step).
     """
 
     num_particles: int = 100
@@ -107,6 +111,96 @@ class TrackerSettings:
     seed: int = 0
     resampling: str = "scibior-wood"
     enumerate_atoms: bool = True
+    move: object | None = None
+    ess_threshold: float = 1.0
+
+    @property
+    def is_exact(self) -> bool:
+        """The tracker is an exact finite mixture (:func:`exact_atom_tracker`): atoms, no
+        jitter, enumerated (a resample-move leaves that posterior as it is)."""
+        return self.atoms is not None and self.kappa is None and self.enumerate_atoms
+
+    def describe(self) -> str:
+        """One line: what the tracker runs (for fit.json)."""
+        if self.is_exact:
+            n = int(self.atoms[0].shape[0])
+            return "exact (b_H = b_R)" if n == 1 else f"exact mixture of {n} atoms"
+        kind = ("resample-move " + repr(self.move) if self.move is not None
+                else f"jitter kappa={self.kappa:g}" if self.kappa is not None
+                else "no rejuvenation")
+        prior = ("atoms" if self.atoms is not None else "flat Dirichlet"
+                 if self.prior_concentration is None
+                 else f"Dirichlet(c={self.prior_concentration:g} around the guess)")
+        return (f"particle filter, {self.num_particles} particles, {kind}, prior {prior}, "
+                f"{self.resampling} resampling, seed {self.seed}")
+
+
+def uniform_setting(traces: TraceSet, section: str, key: str, default):
+    """The traces' recorded ``section.key`` (``robot`` or ``tracker``), the same for every
+    trace, or ``default`` where none records it; a :class:`FitError` when they disagree."""
+    from ..errors import FitError
+
+    vals = {t.trace_id: getattr(t, section).get(key) for t in traces}
+    given = {v for v in vals.values() if v is not None}
+    if len(given) > 1:
+        raise FitError(f"the traces disagree on {section}.{key} ({sorted(given)}); fit traces "
+                       "recorded with one setting together")
+    return given.pop() if given else default
+
+
+#: the ``tracker=`` choices of a fit besides a :class:`TrackerSettings`
+TRACKER_CHOICES = (None, "exact")
+
+
+def tracker_settings(traces: TraceSet, cfg, tracker=None, *, num_particles: int | None = None,
+                     seed: int = 0) -> TrackerSettings:
+    """The human's tracker of a fit (docs/model.md §2.5, §7): one way to build it.
+
+    Args:
+        traces: the traces of one game.
+        cfg: their :class:`~pfhdp_torch.config.ModelConfig`.
+        tracker: ``None`` — the model file's ``[tracker]`` section: its rejuvenation
+            (``"move"``: the exact resample-move on the file's schedule, no jitter;
+            ``"jitter"``: Dirichlet jitter with κ = the traces' recorded κ where it is
+            > 0, else the file's; ``"none"``), its ESS threshold, and the particles N_b,
+            jitter floor and prior concentration the traces record (else the file's);
+            ``"exact"`` — the exact tracker: one atom at the game's prior, no jitter, so
+            that b_H = b_R exactly (:func:`~.diff_smc.exact_atom_tracker`); or a
+            :class:`TrackerSettings`, used as given.
+        num_particles: overrides N_b of the model file's tracker.
+        seed: the tracker's seed.
+    """
+    from ..errors import FitError
+
+    if isinstance(tracker, TrackerSettings):
+        return tracker
+    game = traces.game
+    if isinstance(tracker, str) and tracker == "exact":
+        atoms = (game.prior[None, :].clone(), torch.ones(1, dtype=game.dtype, device=game.device))
+        return TrackerSettings(num_particles=1, kappa=None, atoms=atoms, seed=seed)
+    if tracker is not None:
+        raise FitError(f"tracker must be None (the model file's), 'exact' or a "
+                       f"TrackerSettings, got {tracker!r}")
+    from ..tracker import ResampleMove
+
+    tc = cfg.tracker
+    kappa, move = None, None
+    if tc.rejuvenation == "move":
+        move = ResampleMove(every=tc.move_every, growth=tc.move_growth, steps=tc.move_steps,
+                            scale=tc.move_scale)
+    elif tc.rejuvenation == "jitter":
+        kappa = uniform_setting(traces, "tracker", "kappa", tc.kappa) or tc.kappa or None
+    pc = uniform_setting(traces, "tracker", "prior_concentration", tc.prior_concentration)
+    n = num_particles or uniform_setting(traces, "tracker", "num_particles", tc.num_particles)
+    settings = TrackerSettings(
+        num_particles=int(n), kappa=kappa, move=move, ess_threshold=tc.ess_threshold,
+        jitter_floor=uniform_setting(traces, "tracker", "jitter_floor", tc.jitter_floor),
+        prior_concentration=pc or None, seed=seed)
+    if settings.prior_concentration is not None:
+        raise FitError("traces recorded with a Dirichlet prior around the human's initial "
+                       "guess (prior_concentration > 0) need that guess: pass "
+                       "tracker=TrackerSettings(initial_guess=...)")
+    return settings
 
 
 class BetaModel:
@@ -176,27 +270,33 @@ class BetaModel:
             return float(beta_r[0])
         return beta_r
 
-    def track(self, beta_r, *, seed: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def track(self, beta_r, *, seed: int | None = None, robot: BayesianRobot | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
         """Run the human's tracker over every trace with β_R = ``beta_r``.
 
+        Args:
+            robot: the human's model of the robot to track with (default: this model's;
+                another one e.g. on a game with other reward weights, or with λ_R a
+                tensor in the graph).
         Returns:
             ``(b_H(b_R) [trace, time, theta], ESS [trace, time])``; in the graph of
-            ``beta_r`` when it requires grad.
+            ``beta_r`` (and of the robot's λ_R and reward) when they require grad.
         """
         from .diff_smc import DifferentiableTracker, exact_atom_tracker
 
         st = self.settings
-        if st.atoms is not None and st.kappa is None and st.enumerate_atoms:
-            b_h, _ = exact_atom_tracker(self.robot, st.atoms[0], st.atoms[1], self.states,
+        robot = self.robot if robot is None else robot
+        if st.is_exact:
+            b_h, _ = exact_atom_tracker(robot, st.atoms[0], st.atoms[1], self.states,
                                         self.actions_r, self.actions_h, beta_r=beta_r)
             return b_h, torch.full(self.states.shape, float("nan"), dtype=self.game.dtype,
                                    device=self.game.device)
         base = st.seed if seed is None else seed
         gens = [torch.Generator().manual_seed(base * 100_003 + i) for i in range(self.num_traces)]
         tracker = DifferentiableTracker(
-            self.robot, num_particles=st.num_particles, kappa=st.kappa,
+            robot, num_particles=st.num_particles, kappa=st.kappa,
             jitter_floor=st.jitter_floor, prior_concentration=st.prior_concentration,
-            resampling=st.resampling)
+            resampling=st.resampling, move=st.move, ess_threshold=st.ess_threshold)
         guess = None
         if st.initial_guess is not None:
             guess = torch.as_tensor(st.initial_guess, dtype=self.game.dtype,
@@ -234,14 +334,25 @@ class BetaModel:
         if isinstance(beta_trace, torch.Tensor):  # latents may be on the CPU: β moves here
             beta_trace = beta_trace.to(self.game.device)
         b_h = self.beliefs(beta_trace, seed=seed)
+        return self.log_pi_at(self.planner, b_h, beta_trace)
+
+    def log_pi_at(self, planner: BeliefSpacePlanner, belief_h: torch.Tensor, beta_trace
+                  ) -> torch.Tensor:
+        """log π_H(· | s⁽ᵗ⁾, b_H⁽ᵗ⁾, a_R⁽ᵗ⁾, θ; β) ``[trace, time, theta, action_h]`` with a
+        given planner (e.g. on a game with other reward weights) and tracker estimate
+        ``belief_h [trace, time, theta]``; β a float, 0-d or ``[trace]``."""
         beta = beta_trace
         if isinstance(beta, torch.Tensor) and beta.dim() == 1:
             beta = beta[:, None].expand(self.num_traces, self.num_steps)
-        return human_log_lik(self.planner, self.states, b_h, self.actions_r, beta)
+        return human_log_lik(planner, self.states, belief_h, self.actions_r, beta)
 
     def log_lik_table(self, beta_trace, *, seed: int | None = None) -> torch.Tensor:
         """Σ_t log π_H(a_H⁽ᵗ⁾ | …, θ; β) per trace and θ, ``[trace, theta]``."""
-        lp = self.log_pi(beta_trace, seed=seed)  # [trace, time, Θ, AH]
+        return self.table_of(self.log_pi(beta_trace, seed=seed))
+
+    def table_of(self, lp: torch.Tensor) -> torch.Tensor:
+        """Σ_t over the recorded a_H⁽ᵗ⁾ of ``lp [trace, time, theta, action_h]`` (masked
+        steps do not count), ``[trace, theta]``."""
         idx = self.actions_h[..., None, None].expand(*lp.shape[:-1], 1)
         ll = lp.gather(-1, idx).squeeze(-1)  # [trace, time, Θ]
         return (ll * self.mask[..., None]).sum(1)
