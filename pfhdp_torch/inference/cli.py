@@ -105,6 +105,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="Adam learning rate (default 0.1 for map, 0.05 for svi)")
     p.add_argument("--num-particles", type=_positive_int, default=None,
                    help="particles of the fit's tracker (default: the traces' N_b)")
+    p.add_argument("--tracker", choices=("file", "exact"), default="file",
+                   help="the human's tracker in the fit: 'file' (default) the model file's "
+                        "[tracker] (rejuvenation, kappa, particles, prior), 'exact' b_H = b_R "
+                        "exactly (an atom at the game's prior)")
     p.add_argument("--grid-size", type=_grid_size, default=None,
                    help=f"grid points (≥ {MIN_GRID_SIZE}; default 201, 41 with --share-beta)")
     p.add_argument("--num-warmup", type=_positive_int, default=500,
@@ -304,7 +308,7 @@ def run(args) -> int:
                     traces, cfg, theta_known=args.theta_known, per_person=args.per_person,
                     share_beta=args.share_beta, prior_loc=args.prior_loc,
                     prior_scale=args.prior_scale, num_particles=args.num_particles,
-                    seed=args.seed)
+                    tracker=None if args.tracker == "file" else args.tracker, seed=args.seed)
                 result = fit_beta(traces, cfg, method=args.method,
                                   theta_known=args.theta_known, per_person=args.per_person,
                                   share_beta=args.share_beta, prior_loc=args.prior_loc,

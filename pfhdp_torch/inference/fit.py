@@ -39,7 +39,7 @@ from ..config import ModelConfig
 from ..errors import FitError, RationalityUnidentifiedWarning
 from ..planning import BeliefSpacePlanner, value_iteration
 from .likelihood import group_log_likelihood
-from .model import BetaModel, TrackerSettings, tracker_settings
+from .model import BetaModel, TrackerSettings, describe_tracker, tracker_settings
 from .model import uniform_setting as _uniform
 from .traces import TraceSet
 
@@ -566,7 +566,7 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
              theta_known: bool = False, per_person: bool = False, share_beta: bool = False,
              prior_loc: float = 0.0, prior_scale: float = 1.0, num_steps: int | None = None,
              lr: float = 0.05, num_particles: int | None = None,
-             tracker: TrackerSettings | None = None, grid_size: int | None = None,
+             tracker: TrackerSettings | str | None = None, grid_size: int | None = None,
              grid_width: float = 5.0, num_draws: int = 1000, seed: int = 0,
              progress: Callable[[int, int, float | None], None] | None = None,
              model: BetaModel | None = None, num_warmup: int = 500, num_samples: int = 500,
@@ -586,8 +586,12 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         lr: Adam learning rate (decayed 50× over the run). (Neither is used by the MAP of
             one shared β, ``share_beta`` without ``per_person``: a Newton–secant search
             on log β through the tracker, :func:`_fit_shared_map`.)
-        num_particles: N_b of the fit's tracker (default: the traces' recorded N_b).
-        tracker: full tracker settings (overrides ``num_particles``).
+        num_particles: N_b of the fit's tracker (default: the traces' recorded N_b, else
+            the model file's).
+        tracker: the fit's tracker: ``None`` the model file's ``[tracker]`` (rejuvenation,
+            κ, particles, prior; :func:`~.model.tracker_settings`), ``"exact"`` (b_H = b_R
+            exactly), or full :class:`~.model.TrackerSettings` (overrides
+            ``num_particles``).
         grid_size, grid_width: grid points (default 201; 41 with ``share_beta``) over
             prior mean ± width · prior sd of log β.
         num_draws: posterior draws kept in the result.
@@ -642,7 +646,8 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         "prior_scale": model.prior_scale, "depth": model.planner.depth,
         "beta_r": float(br[0]) if bool((br == br[0]).all()) else None,
         "num_particles": model.settings.num_particles, "kappa": model.settings.kappa,
-        "num_traces": model.num_traces, "num_steps": int(model.mask.sum()), "seed": seed,
+        "tracker": describe_tracker(model), "num_traces": model.num_traces,
+        "num_steps": int(model.mask.sum()), "seed": seed,
     })
     if model.tracker_ess is not None and bool(torch.isfinite(model.tracker_ess).any()):
         ess = model.tracker_ess[model.mask]

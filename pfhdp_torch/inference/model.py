@@ -39,8 +39,8 @@ from .traces import TraceSet
 if TYPE_CHECKING:  # Pyro and the robot load only where the model is run
     from ..robot import BayesianRobot
 
-__all__ = ["BetaModel", "MultiGameBetaModel", "TrackerSettings", "human_log_lik",
-           "tracker_settings", "uniform_setting"]
+__all__ = ["BetaModel", "MultiGameBetaModel", "TrackerSettings", "describe_tracker",
+           "human_log_lik", "tracker_settings", "uniform_setting"]
 
 
 def theta_log_marginal(table: torch.Tensor, log_prior: torch.Tensor,
@@ -148,8 +148,20 @@ def uniform_setting(traces: TraceSet, section: str, key: str, default):
     return given.pop() if given else default
 
 
-#: the ``tracker=`` choices of a fit besides a :class:`TrackerSettings`
-TRACKER_CHOICES = (None, "exact")
+def describe_tracker(model) -> str:
+    """What tracker a fit's model runs, in one line (for fit.json): its settings'
+    :meth:`TrackerSettings.describe`, ``none: <why>`` for the tracker-free likelihood, or
+    per game for a model of several games."""
+    reason = getattr(model, "reason", None)
+    if reason is not None:
+        return f"none: {reason}"
+    parts = getattr(model, "parts", None)
+    if parts is not None:
+        desc = {k: describe_tracker(p) for k, p in parts.items()}
+        distinct = sorted(set(desc.values()))
+        return distinct[0] if len(distinct) == 1 else "; ".join(
+            f"{k}: {d}" for k, d in desc.items())
+    return model.settings.describe()
 
 
 def tracker_settings(traces: TraceSet, cfg, tracker=None, *, num_particles: int | None = None,

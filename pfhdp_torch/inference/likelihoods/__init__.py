@@ -28,6 +28,7 @@ import torch
 
 from ...config import ModelConfig
 from ...errors import FitError
+from ..model import describe_tracker
 from ..traces import TraceSet
 from .base import ParamLikelihood, check_param_names, log_prior_rows
 from .groups import ExactGroup, ModelGroup, TrackerGroup
@@ -81,7 +82,7 @@ def build_likelihood(traces: TraceSet, cfg, params: Sequence[str] = ("beta",), *
         from ..datasets import common_setting
 
         model = build_beta_model(traces, one_cfg, tracker=tracker, **kw)
-        desc = _describe(model)
+        desc = describe_tracker(model)
         beta = common_setting(configs, "human", "beta")
         rows = {"all": torch.arange(len(traces), device=dev)}
         groups = {"all": ModelGroup(model, beta=beta, tracker_description=desc)}
@@ -112,17 +113,3 @@ def _rows(traces: TraceSet) -> dict[str, torch.Tensor]:
     for i, k in enumerate(traces.game_keys):
         rows.setdefault(k, []).append(i)
     return {k: torch.tensor(v, dtype=torch.long, device=traces.device) for k, v in rows.items()}
-
-
-def _describe(model) -> str:
-    from ..exact import ExactBetaModel
-    from ..model import MultiGameBetaModel
-
-    if isinstance(model, ExactBetaModel):
-        return f"none: {model.reason}"
-    if isinstance(model, MultiGameBetaModel):
-        desc = {k: _describe(p) for k, p in model.parts.items()}
-        distinct = sorted(set(desc.values()))
-        return distinct[0] if len(distinct) == 1 else "; ".join(
-            f"{k}: {d}" for k, d in desc.items())
-    return model.settings.describe()
