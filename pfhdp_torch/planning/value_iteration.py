@@ -38,19 +38,23 @@ from ..game import CIRLGame
 __all__ = ["value_iteration", "bellman_backup"]
 
 
-def bellman_backup(game: CIRLGame, value: torch.Tensor) -> torch.Tensor:
+def bellman_backup(game: CIRLGame, value: torch.Tensor,
+                   reward: torch.Tensor | None = None) -> torch.Tensor:
     """One backup: r + γ E[V(s')], masked at terminal states.
 
     Args:
         value: V(s; θ), ``[state, theta]``.
+        reward: r to back up (default: ``game.reward``), ``[state, action_h, action_r,
+            theta]``.
     Returns:
         Q, ``[state, action_h, action_r, theta]``.
     """
+    reward = game.reward if reward is None else reward
     if game.is_deterministic:  # E_{s'}[V] = V(next_state)
-        future = value.index_select(0, game.next_state.reshape(-1)).view(game.reward.shape)
+        future = value.index_select(0, game.next_state.reshape(-1)).view(reward.shape)
     else:  # E_{s'}[V] = Σ_k p_k V(next_state_k):  [S, AH, AR, K, Θ] -> [S, AH, AR, Θ]
         future = (game.next_prob.unsqueeze(-1) * value[game.next_state]).sum(-2)
-    q = torch.add(game.reward, future, alpha=game.gamma)
+    q = torch.add(reward, future, alpha=game.gamma)
     return q.masked_fill(game.terminal[:, None, None, None], 0.0)
 
 
@@ -97,10 +101,7 @@ class _QStarFixedPoint(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, reward, game, tol, max_iter):
-        import dataclasses
-
-        const = dataclasses.replace(game, reward=reward.detach())
-        q = _solve(const, tol=tol, max_iter=max_iter)
+        q = _solve(game, tol=tol, max_iter=max_iter, reward=reward.detach())
         ctx.game, ctx.tol, ctx.max_iter = game, tol, max_iter
         ctx.save_for_backward(q)
         return q
@@ -148,18 +149,20 @@ def _qstar_adjoint(game: CIRLGame, q: torch.Tensor, g: torch.Tensor, *, tol: flo
         f"(gamma={game.gamma}); with gamma = 1 the greedy policy must reach a terminal state")
 
 
-def _solve(game: CIRLGame, *, tol: float | None, max_iter: int) -> torch.Tensor:
-    scale = max(float(game.reward.abs().max()), 1.0)
+def _solve(game: CIRLGame, *, tol: float | None, max_iter: int,
+           reward: torch.Tensor | None = None) -> torch.Tensor:
+    reward = game.reward if reward is None else reward
+    scale = max(float(reward.abs().max()), 1.0)
     if tol is None:
         tol = 1e3 * torch.finfo(game.dtype).eps * scale
     value = torch.zeros(game.num_states, game.num_thetas, dtype=game.dtype, device=game.device)
     for _ in range(max_iter):
-        q = bellman_backup(game, value)
+        q = bellman_backup(game, value, reward)
         new = q.flatten(1, 2).amax(1)  # V*(s; θ) = max over joint actions
         delta = float((new - value).abs().max())
         value = new
         if delta <= tol:
-            return bellman_backup(game, value)
+            return bellman_backup(game, value, reward)
         if not torch.isfinite(new).all() or delta > 1e12 * scale:
             break
     raise PlanningError(
