@@ -277,7 +277,7 @@ def test_move_gradient_is_the_seeded_functions_derivative(tiny):
     st = TrackerSettings(num_particles=30, kappa=None, move=move, resampling="stop-gradient")
     lik = build_likelihood(one, _cfg(1), ALL, tracker=st)
     for name in ("robot.soft_rationality", "reward.f.a"):
-        def f(x):
+        def f(x, name=name):
             return lik.log_marginal(lik.log_lik_table({**_vals(), name: x}, seed=3)).sum()
 
         x = _vals()[name].clone().requires_grad_(True)
