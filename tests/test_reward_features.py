@@ -10,13 +10,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from reference.record_model_digests import game_digest, maze_games, shipped_digests
 
 from pfhdp_torch import CIRLGame, load_model, make_maze, value_iteration
 from pfhdp_torch.config import parse_model
 from pfhdp_torch.envs import make_chefworld, make_gridworld
 from pfhdp_torch.errors import GameValidationError, ModelFileError
-
-from reference.record_model_digests import game_digest, maze_games, shipped_digests
 
 DIGESTS = json.loads(Path(__file__).with_name("reference").joinpath(
     "model_digests.json").read_text())
