@@ -54,4 +54,6 @@ def z_floor(dtype: torch.dtype, soft_rationality: float) -> float:
     λ_R / Z overflowed to inf for λ_R > 1 and U · inf gave NaN utilities (the tracker then
     lost those particles). With this floor λ_R / Z ≤ 1 / tiny is finite and, since
     |U| ≤ Z · max |W⁰|, so is λ_R · U / Z."""
+    if isinstance(soft_rationality, torch.Tensor):  # a floor needs no gradient
+        soft_rationality = soft_rationality.detach()
     return torch.finfo(dtype).tiny * max(1.0, float(soft_rationality))

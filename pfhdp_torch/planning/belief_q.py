@@ -28,10 +28,10 @@ maximum count as ties).
 Gradients (docs/model.md §7.1). β, λ_R (``soft_rationality`` as a 0-d tensor) and the
 game's reward (``game.reward`` in the autograd graph, Q* then differentiated at its fixed
 point by :func:`~.value_iteration.value_iteration`) may all require grad. While any of
-them does (and grad mode is on) the planner takes its differentiable path: the generic
-recursion of :meth:`BeliefSpacePlanner._level` at every level, leaf tables rebuilt per
-evaluation and never the in-place fused, compact or cached-table paths. Otherwise the
-fast paths and their numbers are unchanged.
+them does (and grad mode is on) the planner takes its differentiable path: leaf tables
+(and the depth-1 tables built from them) rebuilt per evaluation, the out-of-place forms of
+depth 1 and the generic recursion above it, never the in-place fused or compact paths nor
+tables cached across calls. Otherwise the fast paths and their numbers are unchanged.
 
 Cost: the successor expansion multiplies the batch by A_H · A_R · K per level (K the
 number of successors), so depth d costs O((A_H A_R K)^d); the leaf tables
@@ -195,6 +195,11 @@ class BeliefSpacePlanner:
         soft_rationality: λ_R of the soft robot model (ignored by ``"argmax"``): a number,
             or a 0-d tensor that may require grad (then the planner takes its
             differentiable path, see the module docstring).
+
+    A planner over a Q* in the autograd graph (a reward that requires grad) caches its
+    leaf tables in that graph for its lifetime: build one per evaluation of the
+    parameters (as :mod:`pfhdp_torch.inference.likelihoods` does), or keep the graph for
+    a second backward pass.
     """
 
     def __init__(self, game: CIRLGame, *, depth: int = 1, qstar: torch.Tensor | None = None,
@@ -266,11 +271,10 @@ class BeliefSpacePlanner:
         return entry.log_pi, entry.w
 
     def _leaf_entry(self, beta):
-        if (isinstance(beta, torch.Tensor) and beta.requires_grad) or (
-                self._qstar_in_graph and torch.is_grad_enabled()):
-            # a 0-d β (or Q*) in the graph: the tables of every state, built once per
-            # evaluation (a table over S states is cheaper than one per (state, belief)
-            # row); never reused across calls, whose β may have been changed in place
+        if isinstance(beta, torch.Tensor) and beta.requires_grad:
+            # a 0-d β in the graph: the tables of every state, built once per evaluation
+            # (a table over S states is cheaper than one per (state, belief) row); never
+            # reused across calls, whose β may have been changed in place
             hit = self._grad_entry
             if hit is None or not _same_rationality(hit[0], beta):
                 b = beta.to(self.qstar.dtype) if isinstance(beta, torch.Tensor) else float(beta)
@@ -281,9 +285,12 @@ class BeliefSpacePlanner:
                 self._grad_entry = hit
             return hit[1]
         key = float(beta)
+        if self._qstar_in_graph:
+            # tables in Q*'s graph are kept apart from tables built without grad
+            key = (key, torch.is_grad_enabled())
         hit = self._leaf_cache.get(key)
         if hit is None:
-            log_pi = torch.log_softmax(key * self.qstar, dim=1)  # Eq. 1 at depth 0
+            log_pi = torch.log_softmax(float(beta) * self.qstar, dim=1)  # Eq. 1 at depth 0
             pi = log_pi.exp()
             w = (pi * self.qstar).sum(1)
             hit = _LeafTables(log_pi, w, pi, w.reshape(-1, w.shape[-1]), {})
@@ -360,10 +367,11 @@ class BeliefSpacePlanner:
         """
         if k == 0:
             return self._leaf(state, beta, need_q)
-        if k == 1 and not self.in_graph(beta, belief):
+        if k == 1:
             soft = self.robot_model == "soft"
             if belief.shape[-2] > (4 if soft else self._WIDE_MIN_ARGMAX):
-                return self._level_one_wide(state, belief, beta, soft)
+                return self._level_one_wide(state, belief, beta, soft,
+                                            graph=self.in_graph(beta, belief))
             if soft:
                 return self._level_one_soft(state, belief, beta)
             return self._level_one(state, belief, beta)
@@ -524,7 +532,7 @@ class BeliefSpacePlanner:
         ``[state, AH·AR·K, Θ, AR']``."""
         return self._state_tables(entry, "wide", _m_wide)
 
-    def _level_one_wide(self, state, belief, beta, soft: bool):
+    def _level_one_wide(self, state, belief, beta, soft: bool, graph: bool = False):
         """Depth 1 for many beliefs per group (a particle set), either reading of the robot:
         the same numbers as :meth:`_level_one_soft` / :meth:`_level_one` (up to the order of
         float sums), computed with the belief dim N innermost and in chunks of groups.
@@ -560,7 +568,7 @@ class BeliefSpacePlanner:
         if not const:
             beta = beta.reshape(-1)
         dtype = belief.dtype
-        grad = torch.is_grad_enabled() and (
+        grad = graph or torch.is_grad_enabled() and (
             belief.requires_grad or (isinstance(beta, torch.Tensor) and beta.requires_grad)
             or (tables is not None and tables[0].requires_grad))
         dev = belief.device
