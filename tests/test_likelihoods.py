@@ -257,16 +257,20 @@ def _smc_grads(tiny_one, name: str, *, seeds: int, n: int, resampling="scibior-w
 @pytest.mark.parametrize("name", ["robot.soft_rationality", "reward.f.a"])
 def test_smc_gradient_matches_exact(tiny, name):
     # Ścibior–Wood resampling: seed-mean within 3 s.e. of the exact gradient (60 seeds,
-    # N = 100); measured z-scores are in the message
+    # N = 100; measured z = +0.73 for λ_R, +0.40 for the weight); stop-gradient resampling
+    # drops the ancestors' score and fails the same check (measured z = +18.4, +15.4)
     one = TraceSet([tiny[0]], tiny.game)
     lik = build_likelihood(one, _cfg(1), ALL, tracker=_exact())
     v = _vals(grad=True)
     (g_exact,) = torch.autograd.grad(lik.log_marginal(lik.log_lik_table(v)).sum(), v[name])
-    g = _smc_grads(one, name, seeds=60, n=100)
-    se = float(g.std() / math.sqrt(len(g)))
-    z = (float(g.mean()) - float(g_exact)) / se
-    assert abs(z) < 3, (z, float(g.mean()), float(g_exact), se)
-    assert float(g.std()) > 0  # the particle tracker is random
+    z = {}
+    for scheme in ("scibior-wood", "stop-gradient"):
+        g = _smc_grads(one, name, seeds=60, n=100, resampling=scheme)
+        se = float(g.std() / math.sqrt(len(g)))
+        z[scheme] = (float(g.mean()) - float(g_exact)) / se
+        assert float(g.std()) > 0  # the particle tracker is random
+    assert abs(z["scibior-wood"]) < 3, (z, float(g_exact))
+    assert abs(z["stop-gradient"]) > 3, (z, float(g_exact))
 
 
 def test_move_gradient_is_the_seeded_functions_derivative(tiny):
@@ -307,7 +311,8 @@ def test_tracker_log_lik_exact_has_no_error_particles_do(tiny):
 
 def test_tracker_log_lik_mean_approaches_exact(tiny):
     # the atom prior's particle filter (no jitter) tends to the exact mixture as N grows;
-    # measured |mean − exact| summed over traces: see the message
+    # measured |mean over 30 seeds − exact| summed over the 2 traces: 0.059 at N = 3,
+    # 0.0019 at N = 300 (there the seed-mean's own error, sd/√30 ≈ 0.002, dominates)
     exact = build_likelihood(tiny, _cfg(1), ALL, tracker=_exact())
     ref = exact.log_marginal(exact.log_lik_table(_vals()))
     err = {}
