@@ -25,6 +25,7 @@ written are in the assertion messages.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -339,3 +340,32 @@ def test_many_games_table_is_each_games(tiny):
         sub = mixed.by_game()[k]
         own = build_likelihood(sub, c, ALL, tracker=_exact()).log_lik_table(_vals())
         torch.testing.assert_close(tab[i], own[0], atol=1e-12, rtol=0)
+
+
+# ====================================================================== masked maze
+def test_masked_maze_weights_at_depth_0_and_1():
+    # maze-v0 masks moves into walls: the likelihood in the weights takes π_H over the
+    # offered actions only (the β-only likelihood at the file's weights, and gradcheck)
+    cfg = parse_model({"name": "tiles", "game": {
+        "env": "maze-v0", "layout": ["#######", "#S.a..#", "#.#.#.#", "#..a.G#", "#######"],
+        "tile_costs": {"a": 0.5}, "goal_reward": 1.0}, "human": {"beta": 1.5, "depth": 0}})
+    game = cfg.build_game(F64)
+    assert game.action_mask_h is not None and not bool(game.action_mask_h.all())
+    from pfhdp_torch.envs.maze import boltzmann_walks
+
+    walks = boltzmann_walks(game, 1.5, num_walks=6, max_steps=12, model=cfg.name,
+                            generator=torch.Generator().manual_seed(0))
+    ts = TraceSet(walks, game)
+    names = ("beta", "reward.step_cost", "reward.tile_cost.a")
+    for depth in (0, 1):
+        c = replace(cfg, human=replace(cfg.human, depth=depth))
+        lik = build_likelihood(ts, c, names)
+        beta_only = build_likelihood(ts, c, ("beta",))
+        b = torch.tensor(1.5, dtype=F64)
+        torch.testing.assert_close(lik.log_lik_table({"beta": b}),
+                                   beta_only.log_lik_table({"beta": b}), atol=1e-9, rtol=0)
+
+        def f(w, lik=lik):
+            return lik.log_marginal(lik.log_lik_table({"beta": b, "reward.tile_cost.a": w}))
+
+        assert torch.autograd.gradcheck(f, (torch.tensor(0.7, dtype=F64, requires_grad=True),))

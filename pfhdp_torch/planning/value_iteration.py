@@ -4,7 +4,10 @@ For every θ at once, value iteration on the joint MDP in which both agents maxi
 shared reward r(·; θ):
 
     Q*(s, a_H, a_R; θ) = r(s, a_H, a_R; θ) + γ Σ_{s'} T(s' | s, a_H, a_R) V*(s'; θ)
-    V*(s; θ)           = max_{a_H, a_R} Q*(s, a_H, a_R; θ)
+    V*(s; θ)           = max_{a_H offered at s, a_R} Q*(s, a_H, a_R; θ)
+
+(a game's ``action_mask_h`` says which human actions a state offers; Q* of an action it
+does not offer is still its backup, finite, and never enters the max).
 
 Terminal states are absorbing with value 0. With γ = 1 the iteration converges only
 when every policy reaches a terminal state; otherwise :class:`PlanningError` is raised.
@@ -14,6 +17,7 @@ differentiated implicitly at its fixed point, with the greedy joint policy
 π*(s'; θ) = argmax_{a'} Q*(s', a'; θ) held fixed:
 
     dQ* = dr + γ P_π* dQ*,   (P_π* x)(s, a; θ) = Σ_{s'} T(s' | s, a) x(s', π*(s'; θ); θ)
+    (π* the greedy joint action among the offered ones)
     ⇒  ∂L/∂r = λ,   λ = g + γ P_π*ᵀ λ   (g = ∂L/∂Q*; rows of terminal states are 0)
 
 solved in the backward pass by iterating the adjoint until it converges
@@ -123,6 +127,8 @@ def _qstar_adjoint(game: CIRLGame, q: torch.Tensor, g: torch.Tensor, *, tol: flo
     S, AH, AR, TH = q.shape
     live = (~game.terminal).to(g.dtype)[:, None, None, None]
     g = g * live  # Q* = 0 at terminal states, whatever the reward
+    if game.action_mask_h is not None:  # π* among the offered actions only
+        q = q.masked_fill(~game.action_mask_h[:, :, None, None], -torch.inf)
     a_star = _greedy_action(q)  # [S, Θ]
     onehot = torch.zeros(S, AH * AR, TH, dtype=g.dtype, device=g.device)
     onehot.scatter_(1, a_star[:, None, :], 1.0)
@@ -156,9 +162,14 @@ def _solve(game: CIRLGame, *, tol: float | None, max_iter: int,
     if tol is None:
         tol = 1e3 * torch.finfo(game.dtype).eps * scale
     value = torch.zeros(game.num_states, game.num_thetas, dtype=game.dtype, device=game.device)
+    hidden = None
+    if game.action_mask_h is not None:  # [S, AH, 1, 1]: not offered (Q = 0 at terminal rows)
+        hidden = ~(game.action_mask_h | game.terminal[:, None])[:, :, None, None]
     for _ in range(max_iter):
         q = bellman_backup(game, value, reward)
-        new = q.flatten(1, 2).amax(1)  # V*(s; θ) = max over joint actions
+        if hidden is not None:
+            q = q.masked_fill(hidden, -torch.inf)
+        new = q.flatten(1, 2).amax(1)  # V*(s; θ) = max over (offered) joint actions
         delta = float((new - value).abs().max())
         value = new
         if delta <= tol:

@@ -152,17 +152,13 @@ class ExactGroup(_Group):
         bm = beta
         if isinstance(beta, torch.Tensor) and beta.dim() == 1:
             bm = beta[self.trace_of_move]  # β per move
-        if self.depth == 0:
-            q = qstar[self.states, :, self.actions_r, :]  # Q*(s, ·, a_R, θ): [move, AH, Θ]
-            b_ = bm[:, None, None] if isinstance(bm, torch.Tensor) and bm.dim() else bm
-            lp = torch.log_softmax(b_ * q, 1)  # Eq. 1 at Q⁰ = Q*
-        else:
-            lam = vals.get(PARAM_LAMBDA, self._defaults[PARAM_LAMBDA])
-            planner = BeliefSpacePlanner(game, depth=self.depth, qstar=qstar,
-                                         robot_model=self.robot_model, soft_rationality=lam)
-            # any belief will do: on this path Qᵈ does not depend on it
-            belief = game.prior.expand(*self.states.shape, game.num_thetas)
-            lp = planner.log_pi_h_at(self.states, belief, self.actions_r, bm)  # [move, AH, Θ]
+        lam = vals.get(PARAM_LAMBDA, self._defaults[PARAM_LAMBDA])
+        planner = BeliefSpacePlanner(game, depth=self.depth, qstar=qstar,
+                                     robot_model=self.robot_model, soft_rationality=lam)
+        # Eq. 1 over the offered actions at Qᵈ (Q⁰ = Q* at depth 0); any belief will do:
+        # on this path Qᵈ does not depend on it
+        belief = game.prior.expand(*self.states.shape, game.num_thetas)
+        lp = planner.log_pi_h_at(self.states, belief, self.actions_r, bm)  # [move, AH, Θ]
         idx = self.actions_h[:, None, None].expand(lp.shape[0], 1, lp.shape[2])
         ll = lp.gather(1, idx).squeeze(1)  # [move, Θ]
         table = torch.zeros(self.model.num_traces, game.num_thetas, dtype=ll.dtype,
