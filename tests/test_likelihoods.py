@@ -365,7 +365,7 @@ def test_masked_maze_weights_at_depth_0_and_1():
         torch.testing.assert_close(lik.log_lik_table({"beta": b}),
                                    beta_only.log_lik_table({"beta": b}), atol=1e-9, rtol=0)
 
-        def f(w, lik=lik):
+        def f(w, lik=lik, b=b):
             return lik.log_marginal(lik.log_lik_table({"beta": b, "reward.tile_cost.a": w}))
 
         assert torch.autograd.gradcheck(f, (torch.tensor(0.7, dtype=F64, requires_grad=True),))
