@@ -37,12 +37,13 @@ from reference.naive import (
     naive_value_iteration,
     random_game_arrays,
 )
+from test_likelihood import _atoms, _history, _trace  # the same game, traces and atoms
 
 from pfhdp_torch import trace_log_likelihood
 from pfhdp_torch.config import parse_model
 from pfhdp_torch.errors import FitError
 from pfhdp_torch.game import CIRLGame
-from pfhdp_torch.inference import Trace, TraceSet, TrackerSettings
+from pfhdp_torch.inference import TraceSet, TrackerSettings
 from pfhdp_torch.inference.likelihoods import build_likelihood
 from pfhdp_torch.tracker import ResampleMove
 
@@ -77,29 +78,6 @@ def _cfg(depth: int, rejuvenation: str = "none"):
         "robot": {"depth": 1, "soft_rationality": LAMBDA_R, "beta_r": BETA_R},
         "tracker": {"num_particles": 50, "kappa": 0.0, "rejuvenation": rejuvenation},
     })
-
-
-def _history(seed: int, steps: int):
-    rng = np.random.default_rng(seed)
-    ns = _arrays()["next_state"]
-    s, out = 0, []
-    for _ in range(steps):
-        a_r, a_h = int(rng.integers(AR)), int(rng.integers(AH))
-        out.append((s, a_r, a_h))
-        s = int(ns[s, a_h, a_r])
-    return out
-
-
-def _trace(name: str, history, theta=None) -> Trace:
-    st, ar, ah = (torch.tensor([h[k] for h in history]) for k in range(3))
-    return Trace(trace_id=name, states=st, actions_r=ar, actions_h=ah, theta=theta,
-                 robot={"beta_r": BETA_R, "soft_rationality": LAMBDA_R, "depth": 1})
-
-
-def _atoms(seed: int = 1, n: int = 5):
-    rng = np.random.default_rng(seed)
-    return (torch.as_tensor(rng.dirichlet(np.ones(TH), size=n)),
-            torch.as_tensor(rng.dirichlet(2 * np.ones(n))))
 
 
 def _exact(**kw) -> TrackerSettings:
