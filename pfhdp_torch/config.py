@@ -153,6 +153,8 @@ class ModelConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     run: RunConfig = field(default_factory=RunConfig)
     path: Path | None = None
+    #: ``[fit.priors]``: {parameter name: Prior} (:mod:`~pfhdp_torch.inference.params`)
+    fit_priors: dict = field(default_factory=dict)
 
     def build_game(self, dtype: torch.dtype | None = None, *,
                    device: torch.device | str | None = None) -> CIRLGame:
@@ -189,6 +191,10 @@ class ModelConfig:
             for k, v in asdict(getattr(self, section)).items():
                 if v is not None:
                     lines.append(f"{k} = {_toml_value(v)}")
+        if self.fit_priors:
+            from .inference.params import priors_to_toml
+
+            lines += priors_to_toml(self.fit_priors)
         return "\n".join(lines) + "\n"
 
     @property
@@ -381,7 +387,7 @@ def load_model(model: str | Path) -> ModelConfig:
 def parse_model(data: dict, *, path: Path | None = None, name: str | None = None) -> ModelConfig:
     """Validate a model-file dictionary (as parsed from TOML)."""
     where = str(path) if path else "<model>"
-    allowed = {"name", "game", *_SECTIONS}
+    allowed = {"name", "game", "fit", *_SECTIONS}
     for key in data:
         if key not in allowed:
             raise ModelFileError(
@@ -436,7 +442,25 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
     nm = data.get("name", name or (path.stem if path else "model"))
     if not isinstance(nm, str):
         raise ModelFileError(f"{where}: name must be a string, got {nm!r}")
-    return ModelConfig(name=nm, game=dict(game), path=path, **sections)
+    return ModelConfig(name=nm, game=dict(game), path=path,
+                       fit_priors=_parse_fit(where, data.get("fit", {})), **sections)
+
+
+def _parse_fit(where: str, raw) -> dict:
+    """The ``[fit]`` section: only ``[fit.priors]`` (validated by
+    :func:`~pfhdp_torch.inference.params.parse_priors`, errors as :class:`ModelFileError`)."""
+    from .errors import FitError
+    from .inference.params import parse_priors
+
+    if not isinstance(raw, dict):
+        raise ModelFileError(f"{where}: [fit] must be a table")
+    for key in raw:
+        if key != "priors":
+            raise ModelFileError(f"{where}: [fit] unknown key {key!r}; expected ['priors']")
+    try:
+        return parse_priors(raw.get("priors", {}), where=where)
+    except FitError as exc:
+        raise ModelFileError(str(exc)) from exc
 
 
 def _drop_move_window(where, raw: dict) -> dict:

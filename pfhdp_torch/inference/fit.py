@@ -1051,7 +1051,8 @@ def _fit_nuts(model: BetaModel, g: torch.Generator, *, seed: int, progress,
     fixed (common random numbers), so the potential is a deterministic, smooth function
     of β, as Hamiltonian Monte Carlo needs."""
     import pyro
-    from pyro.infer.mcmc import MCMC, NUTS
+
+    from .methods.nuts import run_chain
 
     dtype = model.game.dtype
     dim = 1 if not model.per_person else 2 + len(model.person_names)
@@ -1067,22 +1068,11 @@ def _fit_nuts(model: BetaModel, g: torch.Generator, *, seed: int, progress,
         start = torch.zeros(dim, dtype=dtype)
         start[0] = model.prior_loc + 0.5 * model.prior_scale * float(
             torch.randn((), generator=g, dtype=torch.float64))
-        kernel = NUTS(potential_fn=potential, adapt_step_size=True, adapt_mass_matrix=True,
-                      max_tree_depth=8)
-        done = c * (num_warmup + num_samples)
-
-        def hook(kernel, samples, stage, i, done=done):
-            if progress is not None:
-                progress(done + i + 1 + (num_warmup if stage == "Sample" else 0), total, None)
-
-        mcmc = MCMC(kernel, num_samples=num_samples, warmup_steps=num_warmup,
-                    initial_params={"v": start}, disable_progbar=True, hook_fn=hook)
-        mcmc.run()
-        chains.append(mcmc.get_samples()["v"].detach().to(torch.float64).reshape(
-            num_samples, dim))
-        d = mcmc.diagnostics()
-        stats.append({"divergences": len(d.get("divergences", {}).get("chain 0", [])),
-                      "step_size": float(kernel.step_size)})
+        draws_c, div, step = run_chain(potential, start, num_warmup=num_warmup,
+                                       num_samples=num_samples, progress=progress,
+                                       done=c * (num_warmup + num_samples), total=total)
+        chains.append(draws_c)
+        stats.append({"divergences": div, "step_size": step})
     draws_u = torch.cat(chains)  # [chain · draw, dim], chain-major
     beta = draws_u[:, 0].exp()
     point, mean, lo, hi = _quantiles(beta)

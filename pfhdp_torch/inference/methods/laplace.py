@@ -1,0 +1,113 @@
+"""MAP and the Laplace approximation over any number of named parameters.
+
+The mode v̂ of log p(v, D) in the unconstrained coordinates (:mod:`.objective`) is found by
+Newton's method with backtracking (a gradient step where the Hessian is not negative
+definite), H = ∇² log p(v̂, D) by central differences of autograd gradients, and the
+posterior approximated by N(v̂, (−H)⁻¹). Each parameter's summary is that of
+x = T(u), u ~ N(v̂_p, Σ_pp): the mode T(v̂_p) is the centre of its 90 % interval
+(as ``fit-beta``'s MAP).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ...errors import FitError
+from .objective import Objective, correlation, gaussian_summary
+from .result import ParamPosterior
+
+__all__ = ["find_mode", "fit_map", "laplace_posterior"]
+
+
+def find_mode(obj: Objective, v0: torch.Tensor | None = None, *, max_iter: int = 100,
+              tol: float = 1e-7, max_step: float = 2.0, progress=None):
+    """The mode of log p(v, D) by Newton's method from ``v0`` (default the priors'
+    locations).
+
+    Each iteration takes g = ∇f and H = ∇²f at v; the step is (−H)⁻¹ g where −H is
+    positive definite, else g / max(1, |g|) (gradient ascent), shortened to at most
+    ``max_step`` in every coordinate and halved until f does not decrease.
+    Converged when the largest step component is below ``tol``.
+
+    Returns:
+        ``(v̂ [dim], H [dim, dim] at v̂, converged, iterations)``.
+    """
+    v = (obj.start() if v0 is None else v0.detach().to(torch.float64)).clone()
+    f, g = obj.value_and_grad(v)
+    if not math.isfinite(f):
+        raise FitError(f"the log posterior is {f} at the start {v.tolist()}")
+    converged, it = False, 0
+    for it in range(1, max_iter + 1):
+        H = obj.hessian(v)
+        try:
+            torch.linalg.cholesky(-H)
+            step = torch.linalg.solve(-H, g)
+        except RuntimeError:
+            step = g / max(1.0, float(g.norm()))
+        if not bool(torch.isfinite(step).all()):
+            step = g / max(1.0, float(g.norm()))
+        step = step * min(1.0, max_step / max(float(step.abs().max()), 1e-300))
+        for _ in range(40):
+            with torch.no_grad():
+                f_new = float(obj.log_joint(v + step))
+            if math.isfinite(f_new) and f_new >= f - 1e-12 * abs(f):
+                break
+            step = step / 2
+        else:
+            break  # no ascent step: v is a (numerical) maximum along every tried direction
+        v = v + step
+        f, g = obj.value_and_grad(v)
+        if progress is not None:
+            progress(it, max_iter, -f)
+        if float(step.abs().max()) < tol:
+            converged = True
+            break
+    H = obj.hessian(v)
+    try:
+        torch.linalg.cholesky(-H)
+    except RuntimeError:
+        converged = False
+    return v, H, converged, it
+
+
+def laplace_posterior(obj: Objective, v: torch.Tensor, H: torch.Tensor
+                      ) -> tuple[torch.Tensor, list[str]]:
+    """Σ = (−H)⁻¹ ``[dim, dim]`` (or, where −H is not positive definite, the priors'
+    variances on the diagonal, with a note)."""
+    try:
+        cov = torch.linalg.inv(-H)
+        torch.linalg.cholesky(cov)
+        return (cov + cov.T) / 2, []
+    except RuntimeError:
+        sd = torch.ones(obj.dim, dtype=torch.float64)
+        for n in obj.names:
+            sd[obj.index(n)] = obj.priors[n].scale
+        return torch.diag(sd * sd), ["the log posterior is not concave at the mode; the "
+                                     "intervals fall back to the priors' spread"]
+
+
+def fit_map(obj: Objective, *, num_draws: int = 1000, seed: int = 0, max_iter: int = 100,
+            progress=None) -> ParamPosterior:
+    """MAP + Laplace: :func:`find_mode`, then N(v̂, (−H)⁻¹); ``num_draws`` draws of it
+    (for the per-person summaries and the ArviZ export)."""
+    v, H, ok, iters = find_mode(obj, max_iter=max_iter, progress=progress)
+    cov, notes = laplace_posterior(obj, v, H)
+    if not ok:
+        notes.append(f"Newton's method did not converge in {iters} iterations (or the "
+                     "Hessian at its last point is not negative definite); the estimate is "
+                     "its last iterate")
+    g = torch.Generator().manual_seed(seed)
+    z = torch.randn(num_draws, obj.dim, generator=g, dtype=torch.float64)
+    draws = v + z @ torch.linalg.cholesky(cov).T
+    idx = obj.param_coords()
+    params = {n: gaussian_summary(obj.specs[n], float(v[i]), math.sqrt(float(cov[i, i])))
+              for n, i in zip(obj.names, idx)}
+    diag = {"newton_iterations": iters, "converged": ok,
+            "laplace_sd": cov.diagonal().sqrt().tolist(),
+            "log_joint": float(obj.log_joint(v).detach())}
+    return ParamPosterior(method="map", names=obj.names, coord_names=obj.coord_names,
+                          params=params, correlation=correlation(cov[idx][:, idx]), cov=cov,
+                          point=v, draws=draws, theta_posterior=obj.theta_posterior(v),
+                          persons=obj.person_summary(draws), diagnostics=diag, notes=notes)
