@@ -16,10 +16,10 @@ import math
 import torch
 
 from ...errors import FitError
-from .objective import INTERVAL, Objective, correlation, weighted_quantiles
+from .objective import INTERVAL, Objective, correlation
 from .result import ParamPosterior
 
-__all__ = ["MAX_GRID_PARAMS", "fit_grid"]
+__all__ = ["MAX_GRID_PARAMS", "fit_grid", "grid_quantile"]
 
 #: the grid method's most parameters (its cost is size^k likelihood evaluations)
 MAX_GRID_PARAMS = 2
@@ -38,6 +38,39 @@ def _axes_eval(obj: Objective, axes: list[torch.Tensor], progress, done: int, to
             if progress is not None:
                 progress(done + i + 1, total, None)
     return pts, logp, torch.stack(thetas)
+
+
+def grid_quantile(u: torch.Tensor, mass: torch.Tensor, q: float) -> float:
+    """The q-quantile of a smooth density known at regular points u ``[g]`` through the
+    midpoint-rule masses m_i = f(u_i) Δ (``mass [g]``, summing to 1).
+
+    The CDF at the points, C_i = ∫_{−∞}^{u_i} f, is the trapezoid sum of f from C_0 = m_0/2
+    with the Euler–Maclaurin correction −Δ²/12 f′(u_i) (f′ by central differences), and
+    between points the cubic Hermite interpolant of C with the exact slopes C′ = f: error
+    O(Δ⁴) for a smooth density, where linear interpolation of midpoint sums is O(Δ²)
+    (2 % of a posterior sd with 60 points over ± 8 sd). C(x) = q is solved by bisection."""
+    d = float(u[1] - u[0])
+    f = mass.double() / d
+    fp = torch.zeros_like(f)
+    fp[1:-1] = (f[2:] - f[:-2]) / (2 * d)
+    trap = torch.cat([f.new_zeros(1), torch.cumsum((f[1:] + f[:-1]) / 2 * d, 0)])
+    C = mass[0].double() / 2 + trap - d * d / 12 * (fp - fp[0])
+    i = int(torch.searchsorted(C, torch.tensor(q, dtype=C.dtype)).clamp(1, len(u) - 1))
+    c0, c1, f0, f1 = float(C[i - 1]), float(C[i]), float(f[i - 1]) * d, float(f[i]) * d
+
+    def hermite(t):  # C(u_{i-1} + t Δ), t ∈ [0, 1]
+        h00, h10 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t
+        h01, h11 = -2 * t**3 + 3 * t**2, t**3 - t**2
+        return h00 * c0 + h10 * f0 + h01 * c1 + h11 * f1
+
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        if hermite(mid) < q:
+            lo = mid
+        else:
+            hi = mid
+    return float(u[i - 1]) + (lo + hi) / 2 * d
 
 
 def fit_grid(obj: Objective, *, size: int | None = None, width: float = 5.0,
@@ -93,7 +126,7 @@ def fit_grid(obj: Objective, *, size: int | None = None, width: float = 5.0,
         x = spec.to_constrained(ax)
         mean = float((mj * x).sum())
         sd = math.sqrt(max(float((mj * (x - mean) ** 2).sum()), 0.0))
-        lo, hi = weighted_quantiles(ax, mj, (0.5 - INTERVAL / 2, 0.5 + INTERVAL / 2))
+        lo, hi = (grid_quantile(ax, mj, q) for q in (0.5 - INTERVAL / 2, 0.5 + INTERVAL / 2))
         params[n] = {"mode": float(spec.to_constrained(pts[best, j])), "mean": mean,
                      "lo": float(spec.to_constrained(lo)), "hi": float(spec.to_constrained(hi)),
                      "sd": sd}
