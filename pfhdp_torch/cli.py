@@ -97,6 +97,7 @@ _COMMAND_MODULES = ("pfhdp_torch.inference.cli", "pfhdp_torch.experiments.cli")
 #: line names them (the others' modules — the experiments runner and its simulators —
 #: cost start-up time)
 _LIGHT_COMMANDS = {"fit-beta": ("pfhdp_torch.inference.cli",),
+                   "fit": ("pfhdp_torch.inference.cli",),
                    "compare": ("pfhdp_torch.inference.cli",),
                    "models": ()}
 

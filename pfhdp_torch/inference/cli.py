@@ -31,6 +31,8 @@ import argparse
 import math
 import sys
 import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -59,14 +61,46 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Register ``fit-beta`` on the ``pfhdp`` subcommand parser."""
-    from .fit import METHODS, MIN_NUTS_SAMPLES
+    """Register ``fit-beta`` (and ``fit``, ``compare``) on the ``pfhdp`` subcommand parser."""
+    from .fit import METHODS
 
     p = subparsers.add_parser(
         "fit-beta", help="fit the human's rationality β (and θ̂) to recorded traces",
         description="Fit β (and θ̂) to trace files (docs/traces.md) by MAP, SVI, an exact "
                     "grid posterior over log β, or NUTS; traces of many games with --models "
                     "(docs/datasets.md).")
+    add_data_options(p)
+    p.add_argument("--method", choices=METHODS, default="map")
+    p.add_argument("--theta-known", action="store_true",
+                   help="use the traces' recorded θ̂ instead of inferring it")
+    p.add_argument("--per-person", action="store_true",
+                   help="one β per person (hierarchical prior; map or svi)")
+    p.add_argument("--share-beta", action="store_true",
+                   help="the robot's model of the human has the human's β (β_R = β)")
+    p.add_argument("--prior-loc", type=bounded_float(
+                       -_LOG_MAX_BETA, _LOG_MAX_BETA,
+                       why=f" (log β; β ≤ {MAX_RATIONALITY:g})"), default=None,
+                   help="μ₀ of the LogNormal(μ₀, σ₀) prior of β (default: the model file's "
+                        "[fit.priors] beta, else 0)")
+    p.add_argument("--prior-scale", type=bounded_float(0, 10, open_lo=True,
+                                                       why=" (sd of log β)"), default=None,
+                   help="σ₀ of the LogNormal prior of β (default: the model file's "
+                        "[fit.priors] beta, else 1)")
+    add_method_options(p)
+    p.add_argument("--num-particles", type=_positive_int, default=None,
+                   help="particles of the fit's tracker (default: the traces' N_b)")
+    add_output_options(p)
+    p.set_defaults(func=run)
+    from .cli_fit import add_parser as add_fit
+    from .compare import add_parser as add_compare
+
+    add_fit(subparsers)  # ``pfhdp fit TRACES... --params ...`` (any subset of parameters)
+    add_compare(subparsers)  # ``pfhdp compare FIT_DIR...`` (PSIS-LOO over traces)
+    return p
+
+
+def add_data_options(p) -> None:
+    """The traces, the model file(s) and the human-model overrides (``fit-beta``, ``fit``)."""
     p.add_argument("traces", nargs="+",
                    help="trace file(s) (.jsonl or .csv, schema in docs/traces.md)")
     where = p.add_mutually_exclusive_group(required=True)
@@ -84,27 +118,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--loo", action="store_true",
                    help="also write DIR/loo.nc (pointwise log-likelihood per trace at the "
                         "posterior draws) for pfhdp compare")
-    p.add_argument("--method", choices=METHODS, default="map")
-    p.add_argument("--theta-known", action="store_true",
-                   help="use the traces' recorded θ̂ instead of inferring it")
-    p.add_argument("--per-person", action="store_true",
-                   help="one β per person (hierarchical prior; map or svi)")
-    p.add_argument("--share-beta", action="store_true",
-                   help="the robot's model of the human has the human's β (β_R = β)")
-    p.add_argument("--prior-loc", type=bounded_float(
-                       -_LOG_MAX_BETA, _LOG_MAX_BETA,
-                       why=f" (log β; β ≤ {MAX_RATIONALITY:g})"), default=0.0,
-                   help="μ₀ of the LogNormal(μ₀, σ₀) prior of β (default 0)")
-    p.add_argument("--prior-scale", type=bounded_float(0, 10, open_lo=True,
-                                                       why=" (sd of log β)"), default=1.0,
-                   help="σ₀ of the LogNormal prior of β (default 1)")
+
+
+def add_method_options(p) -> None:
+    """The methods' settings (``fit-beta``, ``fit``)."""
+    from .fit import MIN_NUTS_SAMPLES
+    from .methods.mc_error import DEFAULT_TRACKER_SEEDS
+
     p.add_argument("--steps", type=_positive_int, default=None,
                    help="optimisation steps (default 100 for map, 400 for svi)")
     p.add_argument("--lr", type=bounded_float(0, 1, open_lo=True,
                                               why=" (Adam's step on log β)"), default=None,
                    help="Adam learning rate (default 0.1 for map, 0.05 for svi)")
-    p.add_argument("--num-particles", type=_positive_int, default=None,
-                   help="particles of the fit's tracker (default: the traces' N_b)")
     p.add_argument("--grid-size", type=_grid_size, default=None,
                    help=f"grid points (≥ {MIN_GRID_SIZE}; default 201, 41 with --share-beta)")
     p.add_argument("--num-warmup", type=_positive_int, default=500,
@@ -115,6 +140,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="NUTS chains, run one after the other (default 4)")
     p.add_argument("--seed", type=seed_int, default=0,
                    help="seeds the fit's tracker, draws and chains (a 64-bit integer)")
+    p.add_argument("--tracker-seeds", type=_positive_int, default=DEFAULT_TRACKER_SEEDS,
+                   help="K tracker seeds (seed … seed+K-1) of the tracker's Monte-Carlo error "
+                        f"in fit.json (tracker_mc; default {DEFAULT_TRACKER_SEEDS}; nothing "
+                        "is re-run when the likelihood needs no tracker)")
+
+
+def add_output_options(p) -> None:
+    """Where the fit goes (``fit-beta``, ``fit``)."""
     p.add_argument("--save-model", metavar="NAME", default=None,
                    help="also write the fitted model to models/NAME.toml (not the name of a "
                         "shipped model, not over an existing file)")
@@ -126,11 +159,21 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_run_options(p)
     add_device_option(p)
-    p.set_defaults(func=run)
-    from .compare import add_parser as add_compare
 
-    add_compare(subparsers)  # ``pfhdp compare FIT_DIR...`` (PSIS-LOO over traces)
-    return p
+
+def beta_prior(args, configs) -> tuple[float, float]:
+    """(μ₀, σ₀) of β's LogNormal prior: ``--prior-loc``/``--prior-scale``, else the model
+    files' ``[fit.priors] beta`` (the same in every file), else (0, 1)."""
+    from ..errors import FitError
+
+    given = {(p.loc, p.scale) for c in configs.values()
+             if (p := c.fit_priors.get("beta")) is not None}
+    if len(given) > 1:
+        raise FitError(f"the model files disagree on [fit.priors] beta ({sorted(given)}); "
+                       "give --prior-loc and --prior-scale")
+    loc, scale = given.pop() if given else (0.0, 1.0)
+    return (loc if args.prior_loc is None else args.prior_loc,
+            scale if args.prior_scale is None else args.prior_scale)
 
 
 def _nuts_samples(text: str) -> int:
@@ -225,25 +268,52 @@ def _guard(args, cfg, traces) -> float:
     return total.numbers_per_step
 
 
-def run(args) -> int:
-    """Run ``pfhdp fit-beta`` (errors are raised as ``PFHDPError``/``ValueError``)."""
-    from tqdm import tqdm
+@dataclass
+class FitRun:
+    """A fit command's checked inputs and outputs (:func:`prepare_fit`)."""
 
-    from ..errors import PlanningError, RationalityUnidentifiedWarning
-    from ..outputs import check_output_dir, refuse_clobber, stale_outputs, write_outputs
-    from ..threads import configure_threads
+    out: Path
+    save_path: Path | None
+    traces: object
+    configs: dict
+    cfg: object  # the model file, or {game key: model file} for several games
+    many: bool
+    inputs: dict
+    where: str
+    models: str | None = None  # --models DIR
+
+    def refuse_outputs(self, names) -> None:
+        """Refuse, before any work, to write ``names`` in ``--out`` (or remove an earlier
+        fit's files there, or write ``--save-model``) over an input."""
+        from ..outputs import refuse_clobber, stale_outputs
+
+        # the files this run writes, and those of an earlier fit in --out that it removes
+        for path in [self.out / n for n in names] + stale_outputs(self.out, FIT_FILES):
+            refuse_clobber(path, "--out", self.inputs)
+        if self.save_path is not None:
+            refuse_clobber(self.save_path, "--save-model", self.inputs)
+
+    def model_files(self) -> list[str]:
+        return ([f"fitted-model-{k}.toml" for k in self.configs] if self.many
+                else ["fitted-model.toml"])
+
+    @property
+    def place(self) -> str:
+        """Where a planning error happened: the model file, or the models folder."""
+        return str(self.cfg.path or self.cfg.name) if not self.many else str(self.models)
+
+
+def prepare_fit(args, command: str) -> FitRun:
+    """The checks and loading common to ``fit-beta`` and ``fit``: ``--out`` and
+    ``--save-model`` checked, traces and model files loaded (each game checked against the
+    resource limits), ``--device``, ``--depth`` and ``--robot-model`` applied."""
+    from ..outputs import check_output_dir
+    from ..resources import check_game
     from .datasets import load_dataset
-    from .exact import build_exact_model, exact_path_applies
-    from .fit import build_beta_model, fit_beta
 
-    if args.method == "grid" and args.per_person:
-        raise ValueError("--method grid fits one β for all traces; it cannot be combined "
-                         "with --per-person")
     out = check_output_dir(args.out, "--out")
     save_path = _check_save_model(args.save_model)
-    from ..resources import check_game, check_limits, estimate_exact
-
-    where = f"pfhdp fit-beta ({args.method})"
+    where = f"pfhdp {command} ({args.method})"
     data = load_dataset(args.traces, model=args.model, models_dir=args.models,
                         check=partial(check_game, force=args.force, where=where))
     traces, configs = data.traces, data.configs
@@ -262,14 +332,92 @@ def run(args) -> int:
     cfg = next(iter(configs.values())) if not many else configs
     inputs = {f"the trace file {t}": t for t in args.traces}
     inputs.update({f"the model file {c.path}": c.path for c in configs.values() if c.path})
-    names = ["fit.json", *(["posterior.png"] if args.plot else []),
-             *([f"fitted-model-{k}.toml" for k in configs] if many
-                                else ["fitted-model.toml"]), *(["loo.nc"] if args.loo else [])]
-    # the files this run writes, and those of an earlier fit in --out that it removes
-    for path in [out / n for n in names] + stale_outputs(out, FIT_FILES):
-        refuse_clobber(path, "--out", inputs)
-    if save_path is not None:
-        refuse_clobber(save_path, "--save-model", inputs)
+    return FitRun(out=out, save_path=save_path, traces=traces, configs=configs, cfg=cfg,
+                  many=many, inputs=inputs, where=where, models=args.models)
+
+
+@contextmanager
+def fit_progress(args, desc: str, place: str):
+    """A progress bar on stderr for the fit inside the block (yields ``progress(step,
+    total, loss)``); its warnings are shown after the bar is gone, and a planning error
+    names ``place``."""
+    from tqdm import tqdm
+
+    from ..errors import PlanningError, RationalityUnidentifiedWarning
+
+    with tqdm(total=1, desc=desc, unit="step", file=sys.stderr,
+              disable=args.no_progress or None, leave=False) as bar:
+
+        def progress(i, total, loss):
+            if bar.total != total:
+                bar.reset(total=total)
+            bar.update(i - bar.n)
+            if loss is not None:
+                bar.set_postfix(loss=f"{loss:.4g}", refresh=False)
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RationalityUnidentifiedWarning)
+            try:
+                yield progress
+            except PlanningError as exc:
+                raise PlanningError(f"{place}: {exc}") from exc
+    for w in caught:  # after the progress bar is gone: every warning reaches stderr
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+
+def fit_outputs(run: FitRun, args, result) -> tuple[dict, dict, dict]:
+    """(``fit.json`` and the fitted model files to write in ``--out``, the
+    ``--save-model`` file, the summary): every fitted value in each model file."""
+    from ..outputs import write_json
+
+    summary = result.summary()
+    files = [str(t) for t in args.traces]
+    summary.update({"traces": files[0] if len(files) == 1 else files,
+                    "model_file": (str(run.cfg.path or run.cfg.name) if not run.many else
+                                   {k: str(c.path or c.name) for k, c in run.configs.items()})})
+    outputs = {"fit.json": partial(write_json, obj=summary)}
+    fitted = {}
+    for key, c, target in zip(run.configs, run.configs.values(), run.model_files()):
+        fitted[key] = result.to_model_config(c, name=args.save_model or f"{c.name}-fit")
+        outputs[target] = partial(lambda p, text: p.write_text(text), text=fitted[key].to_toml())
+    extra = {}
+    if run.save_path is not None:
+        text = result.header() + next(iter(fitted.values())).to_toml()
+        extra[run.save_path] = lambda p: p.write_text(text)
+    return outputs, extra, summary
+
+
+def report_written(run: FitRun, args, paths: dict, notes) -> None:
+    """The lines after a fit: its notes and the files it wrote."""
+    for note in notes:
+        print(f"note: {note}")
+    fitted_where = (paths["fitted-model.toml"] if not run.many
+                    else Path(args.out) / "fitted-model-*.toml")
+    print(f"wrote {paths['fit.json']}, {fitted_where}")
+    if getattr(args, "loo", False) and "loo.nc" in paths:
+        print(f"pointwise log-likelihood: {paths['loo.nc']} (pfhdp compare)")
+    if getattr(args, "plot", False) and "posterior.png" in paths:
+        print(f"plot: {paths['posterior.png']}")
+    if run.save_path is not None:
+        print(f"model: {run.save_path} (pfhdp simulate {args.save_model} …)")
+
+
+def run(args) -> int:
+    """Run ``pfhdp fit-beta`` (errors are raised as ``PFHDPError``/``ValueError``)."""
+    from ..outputs import write_outputs
+    from ..resources import check_limits, estimate_exact
+    from ..threads import configure_threads
+    from .exact import build_exact_model, exact_path_applies
+    from .fit import build_beta_model, fit_beta
+
+    if args.method == "grid" and args.per_person:
+        raise ValueError("--method grid fits one β for all traces; it cannot be combined "
+                         "with --per-person")
+    run = prepare_fit(args, "fit-beta")
+    traces, configs, cfg, where = run.traces, run.configs, run.cfg, run.where
+    args.prior_loc, args.prior_scale = beta_prior(args, configs)
+    run.refuse_outputs(["fit.json", *(["posterior.png"] if args.plot else []),
+                        *run.model_files(), *(["loo.nc"] if args.loo else [])])
     depths = {c.human.depth for c in configs.values()}
     if len(depths) == 1 and exact_path_applies(traces.games, depth := depths.pop()):
         # the exact path's tables, before they are built
@@ -287,77 +435,33 @@ def run(args) -> int:
         per_step = float(exact.lik.num_thetas * exact.lik.num_moves)
     configure_threads(args.threads, numbers_per_step=per_step)
     lr = args.lr or (0.1 if args.method == "map" else 0.05)
-    with tqdm(total=1, desc=f"fit-beta {args.method}", unit="step", file=sys.stderr,
-              disable=args.no_progress or None, leave=False) as bar:
-
-        def progress(i, total, loss):
-            if bar.total != total:
-                bar.reset(total=total)
-            bar.update(i - bar.n)
-            if loss is not None:
-                bar.set_postfix(loss=f"{loss:.4g}", refresh=False)
-
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", RationalityUnidentifiedWarning)
-            try:
-                model = exact or build_beta_model(
-                    traces, cfg, theta_known=args.theta_known, per_person=args.per_person,
-                    share_beta=args.share_beta, prior_loc=args.prior_loc,
-                    prior_scale=args.prior_scale, num_particles=args.num_particles,
-                    seed=args.seed)
-                result = fit_beta(traces, cfg, method=args.method,
-                                  theta_known=args.theta_known, per_person=args.per_person,
-                                  share_beta=args.share_beta, prior_loc=args.prior_loc,
-                                  prior_scale=args.prior_scale, num_steps=args.steps, lr=lr,
-                                  num_particles=args.num_particles, grid_size=args.grid_size,
-                                  seed=args.seed, progress=progress,
-                                  num_warmup=args.num_warmup, num_samples=args.num_samples,
-                                  num_chains=args.num_chains, model=model)
-            except PlanningError as exc:
-                where = (cfg.path or cfg.name) if not many else args.models
-                raise PlanningError(f"{where}: {exc}") from exc
-    for w in caught:  # after the progress bar is gone: every warning reaches stderr
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    summary = result.summary()
-    files = [str(t) for t in args.traces]
-    summary.update({"traces": files[0] if len(files) == 1 else files,
-                    "model_file": (str(cfg.path or cfg.name) if not many else
-                                   {k: str(c.path or c.name) for k, c in configs.items()})})
-    from ..outputs import write_json
-
-    outputs = {"fit.json": partial(write_json, obj=summary)}
+    with fit_progress(args, f"fit-beta {args.method}", run.place) as progress:
+        model = exact or build_beta_model(
+            traces, cfg, theta_known=args.theta_known, per_person=args.per_person,
+            share_beta=args.share_beta, prior_loc=args.prior_loc,
+            prior_scale=args.prior_scale, num_particles=args.num_particles,
+            seed=args.seed)
+        result = fit_beta(traces, cfg, method=args.method,
+                          theta_known=args.theta_known, per_person=args.per_person,
+                          share_beta=args.share_beta, prior_loc=args.prior_loc,
+                          prior_scale=args.prior_scale, num_steps=args.steps, lr=lr,
+                          num_particles=args.num_particles, grid_size=args.grid_size,
+                          seed=args.seed, progress=progress,
+                          num_warmup=args.num_warmup, num_samples=args.num_samples,
+                          num_chains=args.num_chains, model=model,
+                          tracker_seeds=args.tracker_seeds)
+    outputs, extra, _ = fit_outputs(run, args, result)
     if args.plot:
         outputs["posterior.png"] = lambda p: result.plot(p)
-    fitted = {}
-    for key, c in configs.items():
-        fitted[key] = result.to_model_config(c, name=args.save_model or f"{c.name}-fit")
-        where = f"fitted-model-{key}.toml" if many else "fitted-model.toml"
-        outputs[where] = partial(lambda p, text: p.write_text(text), text=fitted[key].to_toml())
     if args.loo:
         from .compare import write_loo
 
         outputs["loo.nc"] = partial(write_loo, result=result, model=model,
                                     label=Path(args.out).name)
-    header = (f"# fitted by pfhdp fit-beta ({result.method}): β = {result.beta:.6g}, "
-              f"90% interval [{result.beta_lo:.6g}, {result.beta_hi:.6g}]\n")
-    extra = {}
-    if save_path is not None:
-        text = header + next(iter(fitted.values())).to_toml()
-        extra[save_path] = lambda p: p.write_text(text)
-    paths = write_outputs(out, outputs, extra=extra, replaces=FIT_FILES)
-    what = cfg.name if not many else f"{len(configs)} games"
+    paths = write_outputs(run.out, outputs, extra=extra, replaces=FIT_FILES)
+    what = cfg.name if not run.many else f"{len(configs)} games"
     print(f"{what}: β = {result.beta:.4g} (90% interval {result.beta_lo:.4g} – "
           f"{result.beta_hi:.4g}, {args.method}) from {len(traces)} traces, "
           f"{traces.num_moves} steps in {result.seconds:.1f} s")
-    for note in result.notes:
-        print(f"note: {note}")
-    fitted_where = (paths["fitted-model.toml"] if not many
-                    else Path(args.out) / "fitted-model-*.toml")
-    print(f"wrote {paths['fit.json']}, {fitted_where}")
-    if args.loo:
-        print(f"pointwise log-likelihood: {paths['loo.nc']} (pfhdp compare)")
-    if args.plot:
-        print(f"plot: {paths['posterior.png']}")
-    if save_path is not None:
-        print(f"model: {save_path} (pfhdp simulate {args.save_model} …)")
+    report_written(run, args, paths, result.notes)
     return 0

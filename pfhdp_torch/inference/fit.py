@@ -93,8 +93,31 @@ class FitResult:
     settings: dict = field(default_factory=dict)
     config: ModelConfig | None = None
     seconds: float = 0.0
+    tracker: str = ""
+    tracker_mc: dict = field(default_factory=dict)
 
     # ------------------------------------------------------------ outputs
+    @property
+    def params(self) -> dict:
+        """``{"beta": {mode, mean, lo, hi, sd}}``, the form of
+        :attr:`~.fit_params.ParamFitResult.params` (``mode`` = the point estimate
+        :attr:`beta`; sd exact for the MAP's LogNormal and the grid, else the draws')."""
+        d = self.diagnostics
+        if self.grid is not None:
+            u, dens = self.grid
+            w = dens.double() / dens.double().sum()
+            b = u.double().exp()
+            sd = math.sqrt(max(float((w * (b - (w * b).sum()) ** 2).sum()), 0.0))
+        elif self.method == "map" and self.person_beta is None and d.get("laplace_sd"):
+            s = float(d["laplace_sd"][0])
+            sd = self.beta_mean * math.sqrt(math.expm1(s * s))
+        else:
+            b = (self.draws["beta"] if self.person_beta is None
+                 else self.draws["log_beta_loc"].exp())
+            sd = float(b.double().std())
+        return {"beta": {"mode": self.beta, "mean": self.beta_mean, "lo": self.beta_lo,
+                         "hi": self.beta_hi, "sd": sd}}
+
     def summary(self) -> dict:
         """A JSON-ready dictionary (what ``pfhdp fit-beta`` writes to ``fit.json``)."""
         out = {
@@ -114,6 +137,10 @@ class FitResult:
             "diagnostics": dict(self.diagnostics),
             "elbo": [float(x) for x in self.elbo],
             "seconds": self.seconds,
+            "params": self.params,
+            "correlation": {"names": ["beta"], "matrix": [[1.0]]},
+            "tracker": self.tracker,
+            "tracker_mc": dict(self.tracker_mc),
         }
         if self.person_beta is not None:
             out["person_beta"] = self.person_beta
@@ -186,6 +213,11 @@ class FitResult:
             new.robot.beta_r = float(br)
         return new
 
+    def header(self) -> str:
+        """The comment line a fitted model file starts with."""
+        return (f"# fitted by pfhdp fit-beta ({self.method}): β = {self.beta:.6g}, "
+                f"90% interval [{self.beta_lo:.6g}, {self.beta_hi:.6g}]\n")
+
     def save_model(self, path: str | Path | None = None, *, cfg: ModelConfig | None = None,
                    name: str | None = None) -> Path:
         """Write :meth:`to_model_config` as TOML (atomically). ``path`` defaults to
@@ -195,9 +227,7 @@ class FitResult:
         path = Path.cwd() / "models" / f"{new.name}.toml" if path is None else Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(f"# fitted by pfhdp fit-beta ({self.method}): β = {self.beta:.6g}, "
-                       f"90% interval [{self.beta_lo:.6g}, {self.beta_hi:.6g}]\n"
-                       + new.to_toml())
+        tmp.write_text(self.header() + new.to_toml())
         tmp.replace(path)
         return path
 
@@ -588,7 +618,7 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
              grid_width: float = 5.0, num_draws: int = 1000, seed: int = 0,
              progress: Callable[[int, int, float | None], None] | None = None,
              model: BetaModel | None = None, num_warmup: int = 500, num_samples: int = 500,
-             num_chains: int = 4) -> FitResult:
+             num_chains: int = 4, tracker_seeds: int | None = None) -> FitResult:
     """Fit β (and θ̂) to traces (docs/model.md §7).
 
     Args:
@@ -614,6 +644,10 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         model: reuse an already built :class:`~.model.BetaModel` (its tracker run).
         num_warmup, num_samples, num_chains: NUTS warm-up steps, draws kept per chain and
             chains (run one after the other).
+        tracker_seeds: K tracker seeds (seed, …, seed + K − 1) of the tracker's
+            Monte-Carlo error at the estimate (:mod:`.methods.mc_error`; default
+            :data:`~.methods.mc_error.DEFAULT_TRACKER_SEEDS`); nothing is re-run when the
+            likelihood needs no tracker.
 
     ``traces`` may span several games (each trace's ``model``); ``cfg`` is then
     ``{game key: ModelConfig}``: one likelihood, one posterior across the games — the
@@ -666,9 +700,55 @@ def fit_beta(traces: TraceSet, cfg: ModelConfig, *, method: str = "map",
         ess = model.tracker_ess[model.mask]
         result.diagnostics.update({"tracker_ess_mean": float(ess.mean()),
                                    "tracker_ess_min": float(ess.min())})
+    from .methods.mc_error import DEFAULT_TRACKER_SEEDS
+
+    k = DEFAULT_TRACKER_SEEDS if tracker_seeds is None else tracker_seeds
+    if k < 1:
+        raise FitError(f"tracker_seeds must be ≥ 1, got {k}")
+    with flush_denormal():
+        result.tracker, result.tracker_mc = _beta_tracker_mc(model, result, k)
     result.seconds = time.perf_counter() - t0
     result.diagnostics["seconds"] = result.seconds
     return result
+
+
+def _beta_tracker_mc(model: BetaModel, result: FitResult, k: int) -> tuple[str, dict]:
+    """(the tracker's description, its Monte-Carlo error over ``k`` seeds at the estimate):
+    :func:`~.methods.mc_error.tracker_mc_error` on β (log β's posterior variance: the
+    Laplace one for MAP, the draws' otherwise); per person, the log-likelihood's spread
+    at the per-person estimates only."""
+    from .beta_likelihood import BetaModelLikelihood, has_tracker
+    from .methods import Objective
+    from .methods.mc_error import log_lik_spread, tracker_mc_error
+    from .params import Prior
+
+    lik = BetaModelLikelihood(model)
+    base = model.settings.seed
+    seeds = [base + i for i in range(k)]
+    if model.per_person:
+        beta = torch.tensor([result.person_beta[p]["beta"] for p in model.person_names],
+                            dtype=lik.dtype)[model.person_index]
+    else:
+        beta = torch.tensor(result.beta, dtype=lik.dtype)
+    if not has_tracker(model):  # deterministic: every seed gives the same likelihood
+        out = log_lik_spread(lik.tracker_log_lik({"beta": beta}, seeds[:1]).expand(k, -1),
+                             seeds)
+        out["params_sd"] = {"beta": 0.0 if k > 1 else None}
+        return lik.tracker_description, out
+    if model.per_person:
+        out = log_lik_spread(lik.tracker_log_lik({"beta": beta}, seeds), seeds)
+        out["params_sd"] = {"beta": None}
+        return lik.tracker_description, out
+    obj = Objective(lik, {"beta": Prior("LogNormal", model.prior_loc, model.prior_scale)},
+                    seed=base)
+    d = result.diagnostics
+    if result.method == "map" and d.get("laplace_sd"):
+        var = float(d["laplace_sd"][0]) ** 2
+    else:
+        var = float(result.draws["log_beta"].double().var())
+    point = torch.tensor([math.log(result.beta)], dtype=torch.float64)
+    cov = torch.tensor([[var]], dtype=torch.float64)
+    return lik.tracker_description, tracker_mc_error(obj, point, cov, seeds)
 
 
 @dataclass
