@@ -10,6 +10,11 @@
 - :mod:`.likelihood` — :func:`trace_log_likelihood`, log p(recorded human actions | β),
   differentiable in β (through the tracker too with ``share_beta``);
 - :mod:`.fit` — :func:`fit_beta` (MAP, SVI, exact grid, NUTS) and :class:`FitResult`;
+- :mod:`.params` — the fitted parameters (β, λ_R, reward weights): transforms, priors;
+- :mod:`.methods` — MAP + Laplace, grid, SVI, NUTS and per-person priors over named
+  parameters, on any likelihood with the interface of :mod:`.likelihoods`;
+- :mod:`.fit_params` — :func:`fit_params` (any subset of parameters) and
+  :class:`ParamFitResult`;
 - :mod:`.datasets` — :func:`load_dataset`: trace files of many games, each trace's model
   resolved by name (docs/datasets.md);
 - :mod:`.exact` — the exact, tracker-free likelihood over packed moves (depth 0,
@@ -28,6 +33,7 @@ _LAZY = {
     "exact_atom_tracker": "diff_smc",
     "ExactBetaModel": "exact", "ExactLikelihood": "exact", "exact_path_applies": "exact",
     "METHODS": "fit", "FitResult": "fit", "build_beta_model": "fit", "fit_beta": "fit",
+    "ParamFitResult": "fit_params", "fit_params": "fit_params",
     "group_log_likelihood": "likelihood", "trace_log_likelihood": "likelihood",
     "BetaModel": "model", "TrackerSettings": "model", "human_log_lik": "model",
     "PackedTraces": "traces", "Trace": "traces", "TraceSet": "traces",
@@ -58,6 +64,7 @@ __all__ = [
     "ExactBetaModel",
     "ExactLikelihood",
     "FitResult",
+    "ParamFitResult",
     "ReparamSeededDirichlet",
     "Trace",
     "TraceSet",
@@ -67,6 +74,7 @@ __all__ = [
     "exact_path_applies",
     "exact_atom_tracker",
     "fit_beta",
+    "fit_params",
     "group_log_likelihood",
     "human_log_lik",
     "load_dataset",
