@@ -89,6 +89,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_method_options(p)
     p.add_argument("--num-particles", type=_positive_int, default=None,
                    help="particles of the fit's tracker (default: the traces' N_b)")
+    add_tracker_option(p)
     add_output_options(p)
     p.set_defaults(func=run)
     from .cli_fit import add_parser as add_fit
@@ -144,6 +145,14 @@ def add_method_options(p) -> None:
                    help="K tracker seeds (seed … seed+K-1) of the tracker's Monte-Carlo error "
                         f"in fit.json (tracker_mc; default {DEFAULT_TRACKER_SEEDS}; nothing "
                         "is re-run when the likelihood needs no tracker)")
+
+
+def add_tracker_option(p) -> None:
+    """``--tracker file|exact`` (``fit-beta``, ``fit``)."""
+    p.add_argument("--tracker", choices=("file", "exact"), default="file",
+                   help="the human's tracker in the fit: 'file' (default) the model file's "
+                        "[tracker] (rejuvenation, kappa, particles, prior), 'exact' b_H = b_R "
+                        "exactly (an atom at the game's prior)")
 
 
 def add_output_options(p) -> None:
@@ -440,7 +449,7 @@ def run(args) -> int:
             traces, cfg, theta_known=args.theta_known, per_person=args.per_person,
             share_beta=args.share_beta, prior_loc=args.prior_loc,
             prior_scale=args.prior_scale, num_particles=args.num_particles,
-            seed=args.seed)
+            tracker=None if args.tracker == "file" else args.tracker, seed=args.seed)
         result = fit_beta(traces, cfg, method=args.method,
                           theta_known=args.theta_known, per_person=args.per_person,
                           share_beta=args.share_beta, prior_loc=args.prior_loc,

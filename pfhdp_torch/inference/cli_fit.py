@@ -28,7 +28,7 @@ def _names(text: str) -> list[str]:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``fit`` on the ``pfhdp`` subcommand parser."""
-    from .cli import add_data_options, add_method_options, add_output_options
+    from .cli import add_data_options, add_method_options, add_output_options, add_tracker_option
     from .methods import METHODS
 
     p = subparsers.add_parser(
@@ -45,9 +45,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--per-person", nargs="+", default=[], metavar="P", action="extend",
                    type=_names,
                    help="listed parameters with one value per person (hierarchical prior)")
-    p.add_argument("--tracker", choices=("exact",), default=None,
-                   help="the human's tracker: exact (atom prior; default: the model file's "
-                        "[tracker])")
+    add_tracker_option(p)
     p.add_argument("--theta-known", action="store_true",
                    help="use the traces' recorded θ̂ instead of inferring it")
     add_method_options(p)
@@ -79,7 +77,7 @@ def run(args) -> int:
     if unknown:
         raise FitError(f"--per-person {', '.join(unknown)}: not among --params "
                        f"{','.join(names)}")
-    if names == ("beta",) and args.tracker is None:  # exactly ``pfhdp fit-beta``
+    if names == ("beta",):  # exactly ``pfhdp fit-beta``
         from .cli import run as run_fit_beta
 
         beta_args = argparse.Namespace(**vars(args))
@@ -108,7 +106,8 @@ def _run_params(args, names, per_person) -> int:
     configure_threads(args.threads, numbers_per_step=float(run.traces.num_moves))
     with fit_progress(args, f"fit {args.method}", run.place) as progress:
         result = fit_params(run.traces, run.cfg, names, method=args.method,
-                            per_person=per_person, tracker=args.tracker,
+                            per_person=per_person,
+                            tracker=None if args.tracker == "file" else args.tracker,
                             tracker_seeds=args.tracker_seeds, theta_known=args.theta_known,
                             seed=args.seed, progress=progress,
                             **_method_options(args, args.method))

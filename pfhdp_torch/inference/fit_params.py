@@ -188,7 +188,7 @@ def fit_params(traces: TraceSet, cfg, params: Sequence[str] | str = ("beta",), *
             ``width``, ``num_warmup``, ``num_samples``, ``num_chains``, ``num_draws``).
 
     Returns:
-        β alone (no ``likelihood``, no ``tracker``): :func:`~.fit.fit_beta`'s
+        β alone (no ``likelihood``): :func:`~.fit.fit_beta`'s
         :class:`~.fit.FitResult`; otherwise a :class:`ParamFitResult`.
     """
     names = _names(params)
@@ -197,9 +197,10 @@ def fit_params(traces: TraceSet, cfg, params: Sequence[str] | str = ("beta",), *
         raise FitError(f"method must be one of {METHODS}, got {method!r}")
     if tracker_seeds < 1:
         raise FitError(f"tracker_seeds must be ≥ 1, got {tracker_seeds}")
-    if names == ("beta",) and likelihood is None and tracker is None:
+    if names == ("beta",) and likelihood is None:
         return _fit_beta_only(traces, cfg, method=method, per_person=per_person,
-                              tracker_seeds=tracker_seeds, theta_known=theta_known,
+                              tracker=tracker, tracker_seeds=tracker_seeds,
+                              theta_known=theta_known,
                               priors=priors, seed=seed, progress=progress, **method_options)
     t0 = time.perf_counter()
     with flush_denormal():
@@ -235,8 +236,8 @@ def fit_params(traces: TraceSet, cfg, params: Sequence[str] | str = ("beta",), *
     return result
 
 
-def _fit_beta_only(traces, cfg, *, method, per_person, tracker_seeds, theta_known, priors,
-                   seed, progress, **options):
+def _fit_beta_only(traces, cfg, *, method, per_person, tracker, tracker_seeds, theta_known,
+                   priors, seed, progress, **options):
     """β alone: :func:`~.fit.fit_beta` with the prior of β from ``priors``,
     ``[fit.priors]`` or the default LogNormal(0, 1)."""
     from .fit import fit_beta
@@ -250,4 +251,5 @@ def _fit_beta_only(traces, cfg, *, method, per_person, tracker_seeds, theta_know
     options = {rename.get(k, k): v for k, v in options.items()}
     return fit_beta(traces, cfg, method=method, per_person=bool(per_person),
                     theta_known=theta_known, prior_loc=prior.loc, prior_scale=prior.scale,
-                    seed=seed, progress=progress, tracker_seeds=tracker_seeds, **options)
+                    tracker=tracker, seed=seed, progress=progress, tracker_seeds=tracker_seeds,
+                    **options)
