@@ -188,6 +188,8 @@ class ModelConfig:
     reward: dict[str, float] = field(default_factory=dict)
     #: ``[observer]``: the game with a learner that guesses θ (``None``: the env's game)
     observer: ObserverConfig | None = None
+    #: ``[fit.priors]``: {parameter name: Prior} (:mod:`~pfhdp_torch.inference.params`)
+    fit_priors: dict = field(default_factory=dict)
 
     def build_game(self, dtype: torch.dtype | None = None, *,
                    device: torch.device | str | None = None) -> CIRLGame:
@@ -248,6 +250,10 @@ class ModelConfig:
         if self.observer is not None:
             lines += ["", "[observer]"]
             lines += [f"{k} = {_toml_value(v)}" for k, v in asdict(self.observer).items()]
+        if self.fit_priors:
+            from .inference.params import priors_to_toml
+
+            lines += priors_to_toml(self.fit_priors)
         return "\n".join(lines) + "\n"
 
     @property
@@ -451,7 +457,7 @@ def load_model(model: str | Path) -> ModelConfig:
 def parse_model(data: dict, *, path: Path | None = None, name: str | None = None) -> ModelConfig:
     """Validate a model-file dictionary (as parsed from TOML)."""
     where = str(path) if path else "<model>"
-    allowed = {"name", "game", "reward", "observer", *_SECTIONS}
+    allowed = {"name", "game", "reward", "observer", "fit", *_SECTIONS}
     for key in data:
         if key not in allowed:
             raise ModelFileError(
@@ -509,7 +515,7 @@ def parse_model(data: dict, *, path: Path | None = None, name: str | None = None
     reward = _reward_section(where, data.get("reward", {}))
     observer = _observer_section(where, data.get("observer"))
     return ModelConfig(name=nm, game=dict(game), path=path, reward=reward, observer=observer,
-                       **sections)
+                       fit_priors=_parse_fit(where, data.get("fit", {})), **sections)
 
 
 def _observer_section(where: str, raw) -> ObserverConfig | None:
@@ -551,6 +557,23 @@ def _reward_section(where: str, raw) -> dict[str, float]:
 
     walk(raw, "")
     return out
+
+
+def _parse_fit(where: str, raw) -> dict:
+    """The ``[fit]`` section: only ``[fit.priors]`` (validated by
+    :func:`~pfhdp_torch.inference.params.parse_priors`, errors as :class:`ModelFileError`)."""
+    from .errors import FitError
+    from .inference.params import parse_priors
+
+    if not isinstance(raw, dict):
+        raise ModelFileError(f"{where}: [fit] must be a table")
+    for key in raw:
+        if key != "priors":
+            raise ModelFileError(f"{where}: [fit] unknown key {key!r}; expected ['priors']")
+    try:
+        return parse_priors(raw.get("priors", {}), where=where)
+    except FitError as exc:
+        raise ModelFileError(str(exc)) from exc
 
 
 def _drop_move_window(where, raw: dict) -> dict:
