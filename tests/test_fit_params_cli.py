@@ -179,8 +179,8 @@ def test_tracker_mc_error_against_refits(maze, seeded):
     (["--params", "beta", "--per-person", "robot.soft_rationality"], "not among --params"),
     (["--params", "beta,robot.soft_rationality,reward.step_cost", "--method", "grid"],
      "one or two shared parameters"),
-    (["--params", "beta,robot.soft_rationality", "--loo"], "--loo is available for --params "
-                                                           "beta alone"),
+    (["--params", "beta,robot.soft_rationality", "--plot"], "--plot is available for --params "
+                                                            "beta alone"),
 ])
 def test_fit_refusals(extra, needle, maze, tmp_path, capsys):
     out = tmp_path / "o"

@@ -19,7 +19,10 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["add_parser", "run"]
+__all__ = ["LOO_DRAWS", "add_parser", "run"]
+
+#: posterior draws at which ``pfhdp fit --loo`` evaluates the pointwise log-likelihood
+LOO_DRAWS = 200
 
 
 def _names(text: str) -> list[str]:
@@ -71,8 +74,10 @@ def run(args) -> int:
     from .fit_params import _names as check_names
 
     names = check_names(args.params)
-    per_person = [n for group in args.per_person for n in (group if isinstance(group, list)
-                                                           else [group])]
+    from .params import canonical_name
+
+    per_person = [canonical_name(n) for group in args.per_person
+                  for n in (group if isinstance(group, list) else [group])]
     unknown = [n for n in per_person if n not in names]
     if unknown:
         raise FitError(f"--per-person {', '.join(unknown)}: not among --params "
@@ -85,10 +90,9 @@ def run(args) -> int:
         beta_args.share_beta = False
         beta_args.prior_loc = beta_args.prior_scale = beta_args.num_particles = None
         return run_fit_beta(beta_args)
-    for flag, on in (("--loo", args.loo), ("--plot", args.plot)):
-        if on:
-            raise FitError(f"{flag} is available for --params beta alone (pfhdp fit-beta); "
-                           f"this fit has {len(names)} parameters")
+    if args.plot:
+        raise FitError(f"--plot is available for --params beta alone (pfhdp fit-beta); "
+                       f"this fit has {len(names)} parameters")
     if args.method == "grid" and (len(names) > 2 or per_person):
         raise FitError("--method grid fits one or two shared parameters; use map, svi or nuts "
                        f"for {','.join(names)}" + (" per person" if per_person else ""))
@@ -102,7 +106,7 @@ def _run_params(args, names, per_person) -> int:
     from .fit_params import fit_params
 
     run = prepare_fit(args, "fit")
-    run.refuse_outputs(["fit.json", *run.model_files()])
+    run.refuse_outputs(["fit.json", *run.model_files(), *(["loo.nc"] if args.loo else [])])
     configure_threads(args.threads, numbers_per_step=float(run.traces.num_moves))
     with fit_progress(args, f"fit {args.method}", run.place) as progress:
         result = fit_params(run.traces, run.cfg, names, method=args.method,
@@ -112,6 +116,16 @@ def _run_params(args, names, per_person) -> int:
                             seed=args.seed, progress=progress,
                             **_method_options(args, args.method))
     outputs, extra, summary = fit_outputs(run, args, result)
+    if args.loo:
+        from functools import partial
+        from pathlib import Path
+
+        from .compare import write_loo
+
+        # the draws of every fitted parameter, one table per draw (fewer than a β fit's
+        # 500: each draw re-solves Q* and the planner)
+        outputs["loo.nc"] = partial(write_loo, result=result, model=run.traces,
+                                    label=Path(args.out).name, max_draws=LOO_DRAWS)
     paths = write_outputs(run.out, outputs, extra=extra, replaces=FIT_FILES)
     what = run.cfg.name if not run.many else f"{len(run.configs)} games"
     vals = "; ".join(f"{n} = {p['mode']:.4g} (90% interval {p['lo']:.4g} – {p['hi']:.4g})"

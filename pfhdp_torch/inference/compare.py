@@ -311,6 +311,61 @@ def _loo_groups(result, model, *, chains: int, label: str | None, max_draws: int
     return groups
 
 
+def params_pointwise_log_likelihood(result, *, max_draws: int | None = None
+                                    ) -> torch.Tensor:
+    """log p(D_i | x⁽ˢ⁾) at the posterior draws of a fit of several parameters
+    (:class:`~.fit_params.ParamFitResult`), ``[draw, trace]``: each draw's unconstrained
+    coordinates mapped to the likelihood's values, one table per draw (the reward weights
+    change Q* and the planner, so there is no one-dimensional shortcut)."""
+    obj = result.objective
+    if obj is None:
+        raise FitError("this fit result carries no objective: the pointwise log-likelihood "
+                       "needs the fit made in this process (fit_params)")
+    draws = result.posterior.draws
+    if max_draws is not None:
+        draws = draws[:max_draws]
+    seed = getattr(obj, "seed", 0)
+    with torch.no_grad():
+        rows = [obj.lik.log_marginal(obj.lik.log_lik_table(obj.values(v), seed=seed))
+                .double().cpu() for v in draws]
+    return torch.stack(rows)
+
+
+def _params_loo_groups(result, traces, *, chains: int, label: str | None,
+                       max_draws: int | None) -> dict:
+    """:func:`_loo_groups` of a fit of several parameters: ``posterior`` holds each fitted
+    parameter's constrained draws (``beta``, ``robot.soft_rationality``, ``reward.…``),
+    ``log_likelihood`` the pointwise values and the traces' metadata."""
+    import numpy as np
+    import xarray as xr
+
+    ll = params_pointwise_log_likelihood(result, max_draws=max_draws)
+    n_draw = ll.shape[0] // chains
+    if n_draw < 1:
+        raise FitError(f"need at least {chains} posterior draws, got {ll.shape[0]}")
+
+    def shape(x):
+        x = x[: chains * n_draw].detach().double().cpu().numpy()
+        return x.reshape(chains, n_draw, *x.shape[1:])
+
+    obj = result.objective
+    draws = result.posterior.draws[: chains * n_draw]
+    vals = [obj.values(v) for v in draws]
+    post = {}
+    for name in result.params:
+        x = torch.stack([torch.as_tensor(d[name]).double().reshape(-1)[0] for d in vals])
+        post[name] = (("chain", "draw"), shape(x))
+    cd = {"chain": np.arange(chains), "draw": np.arange(n_draw)}
+    attrs = {"label": label or "", "method": result.method, "inference_library": "pyro",
+             "params": ",".join(result.params), "likelihood": "params"}
+    meta = trace_metadata(traces)
+    lcoords = {**cd, "trace": list(result.trace_ids),
+               **{f"trace_{k}": ("trace", v) for k, v in meta.items()}}
+    return {"posterior": xr.Dataset(post, coords=cd, attrs=attrs),
+            "log_likelihood": xr.Dataset({"traces": (("chain", "draw", "trace"), shape(ll))},
+                                         coords=lcoords, attrs=attrs)}
+
+
 def loo_inference_data(result, model, *, chains: int = 4, label: str | None = None,
                        max_draws: int | None = None, tracker_log_lik=None):
     """An ArviZ ``InferenceData`` with the posterior draws of β and the pointwise
@@ -329,10 +384,17 @@ def write_loo(path, *, result, model, label: str | None = None, max_draws: int =
               tracker_log_lik=None) -> Path:
     """Write the groups of :func:`loo_inference_data` (at ``max_draws`` draws) as NetCDF
     (groups ``posterior``, ``log_likelihood``, …; readable by ``arviz.from_netcdf``),
-    atomically (temporary file + rename). Written with xarray alone: no ArviZ import."""
+    atomically (temporary file + rename). Written with xarray alone: no ArviZ import.
+
+    ``result`` is a β fit (``model`` its model) or a fit of several parameters
+    (:class:`~.fit_params.ParamFitResult`; ``model`` is then its traces)."""
     path = Path(path)
-    groups = _loo_groups(result, model, chains=4, label=label, max_draws=max_draws,
-                         tracker_log_lik=tracker_log_lik)
+    if getattr(result, "objective", None) is not None:  # a fit of several parameters
+        groups = _params_loo_groups(result, model, chains=4, label=label,
+                                    max_draws=max_draws)
+    else:
+        groups = _loo_groups(result, model, chains=4, label=label, max_draws=max_draws,
+                             tracker_log_lik=tracker_log_lik)
 
     def write(tmp):
         mode = "w"

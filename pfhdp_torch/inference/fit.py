@@ -813,6 +813,13 @@ def _fit_optimised(model: BetaModel, method: str, g: torch.Generator, *, num_ste
         return _fit_shared_map(model, g, num_draws=num_draws, progress=progress)
     steps = num_steps or (100 if method == "map" else 400)
     v0 = _exact_newton_start(model) if method == "map" else None
+    if (v0 is None and method == "map" and not model.per_person and not model.share_beta
+            and getattr(model, "lik", None) is None and not num_steps
+            and not getattr(model, "factor_only", False)):
+        # one β, the tracker run once (not at β): the log-β density is a deterministic
+        # function of one variable; a scan and Newton find its mode in ~30 planner passes
+        # instead of Adam's hundred steps (and the optimiser's import)
+        v0 = torch.tensor([_scan_newton(model)[0]], dtype=model.game.dtype)
     if v0 is not None:  # the exact one-β objective: Newton's mode, no Adam needed
         sd0, elbo = None, []
     else:
@@ -972,12 +979,19 @@ def _shared_start(model: BetaModel) -> tuple[float, float | None]:
     fixed = BetaModel(model.traces, model.planner, model.robot, tracker=model.settings,
                       beta_r=model.beta_r, theta_known=model.theta_known,
                       prior_loc=model.prior_loc, prior_scale=model.prior_scale)
+    return _scan_newton(fixed)
+
+
+def _scan_newton(model: BetaModel) -> tuple[float, float | None]:
+    """The mode of the log-β density of a model whose tracker does not depend on β (a
+    deterministic function of log β): the best of a coarse scan of log β over the prior's
+    ± 5 sd, polished by :func:`_newton`. Returns ``(u₀, F″(u₀) or None)``."""
     u = torch.linspace(model.prior_loc - 5 * model.prior_scale,
                        model.prior_loc + 5 * model.prior_scale, 21, dtype=model.game.dtype)
     with torch.no_grad():
-        lp = torch.stack([_log_joint(fixed, x.reshape(1)) for x in u])
+        lp = torch.stack([_log_joint(model, x.reshape(1)) for x in u])
     v0 = u[int(lp.argmax())].reshape(1)
-    v, H, ok = _newton(fixed, v0, delta=False, steps=20)
+    v, H, ok = _newton(model, v0, delta=False, steps=20)
     if ok and bool(torch.isfinite(v).all()):
         return float(v[0]), float(H[0, 0])
     return float(v0[0]), None

@@ -26,7 +26,7 @@ from ..errors import FitError
 from .fit import FitResult
 from .methods import METHODS, Objective, ParamPosterior, run_method
 from .methods.mc_error import DEFAULT_TRACKER_SEEDS, tracker_mc_error
-from .params import Prior, param_spec, priors_for
+from .params import Prior, canonical_name, param_spec, priors_for
 from .traces import TraceSet
 
 __all__ = ["DEFAULT_TRACKER_SEEDS", "ParamFitResult", "fit_params", "fitted_config"]
@@ -55,6 +55,9 @@ class ParamFitResult:
     notes: list[str] = field(default_factory=list)
     config: ModelConfig | None = None
     seconds: float = 0.0
+    #: the fit's objective (its likelihood, priors and coordinates), for the pointwise
+    #: log-likelihood at the draws (``pfhdp fit --loo``); not serialised
+    objective: object = field(default=None, repr=False, compare=False)
 
     @property
     def method(self) -> str:
@@ -148,7 +151,7 @@ def _jsonable(d):
 def _names(params) -> tuple[str, ...]:
     if isinstance(params, str):
         params = [p.strip() for p in params.split(",")]
-    names = tuple(params)
+    names = tuple(canonical_name(p) for p in params)
     if not names or any(not n for n in names):
         raise FitError(f"params: give one or more parameter names, got {params!r}")
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -192,7 +195,7 @@ def fit_params(traces: TraceSet, cfg, params: Sequence[str] | str = ("beta",), *
         :class:`~.fit.FitResult`; otherwise a :class:`ParamFitResult`.
     """
     names = _names(params)
-    per_person = tuple(per_person)
+    per_person = tuple(canonical_name(n) for n in per_person)
     if method not in METHODS:
         raise FitError(f"method must be one of {METHODS}, got {method!r}")
     if tracker_seeds < 1:
@@ -225,7 +228,8 @@ def fit_params(traces: TraceSet, cfg, params: Sequence[str] | str = ("beta",), *
         mc = tracker_mc_error(obj, post.point, post.cov, seeds)
     result = ParamFitResult(posterior=post, trace_ids=traces.ids, priors=chosen,
                             tracker_mc=mc, tracker=getattr(lik, "tracker_description", ""),
-                            config=cfg if isinstance(cfg, ModelConfig) else None)
+                            config=cfg if isinstance(cfg, ModelConfig) else None,
+                            objective=obj)
     result.settings = {"params": list(names), "per_person": list(per_person),
                        "theta_known": theta_known, "seed": seed, "tracker_seeds": tracker_seeds,
                        "num_traces": len(traces), "num_steps": int(traces.num_moves)}

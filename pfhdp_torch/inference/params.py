@@ -35,7 +35,8 @@ import torch
 
 from ..errors import FitError
 
-__all__ = ["POSITIVE", "REWARD_PREFIX", "ParamSpec", "Prior", "default_prior", "param_spec",
+__all__ = ["ALIASES", "POSITIVE", "REWARD_PREFIX", "ParamSpec", "Prior", "canonical_name",
+           "default_prior", "param_spec",
            "parse_priors", "priors_for", "priors_to_toml"]
 
 #: the positive parameters (log transform, LogNormal prior); every ``reward.<feature>`` is signed
@@ -94,6 +95,16 @@ class ParamSpec:
         if not self.positive:
             return u
         return u.exp() if isinstance(u, torch.Tensor) else math.exp(u)
+
+
+#: short names accepted for parameters (``--params beta,observer.cost``)
+ALIASES = {"observer.cost": "reward.observer.cost"}
+
+
+def canonical_name(name: str) -> str:
+    """A parameter's full name (:data:`ALIASES` resolved: ``observer.cost`` is the weight
+    ``reward.observer.cost`` of an observer game, docs/teaching.md)."""
+    return ALIASES.get(name, name) if isinstance(name, str) else name
 
 
 def param_spec(name: str, *, where: str = "params") -> ParamSpec:
@@ -155,7 +166,7 @@ def parse_priors(raw, *, where: str) -> dict[str, Prior]:
             vals[k] = float(v)
         if vals["scale"] <= 0:
             raise FitError(f"{key}: scale must be > 0, got {vals['scale']!r}")
-        out[name] = Prior(family, vals["loc"], vals["scale"])
+        out[canonical_name(name)] = Prior(family, vals["loc"], vals["scale"])
     return out
 
 

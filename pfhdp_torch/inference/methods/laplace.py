@@ -14,17 +14,48 @@ import math
 
 import torch
 
-from ...errors import FitError
+from ...errors import FitError, PlanningError
 from .objective import Objective, correlation, gaussian_summary
 from .result import ParamPosterior
 
-__all__ = ["find_mode", "fit_map", "laplace_posterior"]
+__all__ = ["find_mode", "fit_map", "laplace_posterior", "scan_start"]
+
+
+#: the prior sds along each shared coordinate at which :func:`scan_start` looks
+SCAN_OFFSETS = (-2.0, -1.0, 1.0, 2.0)
+
+
+def scan_start(obj: Objective) -> torch.Tensor:
+    """A start for Newton's method: the priors' locations, then along each shared
+    coordinate in turn (the others at the best so far) the best of the location ±
+    1 and 2 prior sds, by the log joint (no gradients: 4 evaluations per coordinate).
+
+    Newton from the priors' location alone can climb a local mode: e.g. an observer's
+    cost at w = 0, where every guess ties and the log-likelihood has a kink whose
+    one-sided slope points away from the global mode (docs/teaching.md)."""
+    v = obj.start()
+    with torch.no_grad():
+        best = float(obj.log_joint(v))
+        for s in obj.slots:
+            if s.layout is not None:
+                continue
+            sd = obj.priors[s.name].scale
+            for k in SCAN_OFFSETS:
+                x = v.clone()
+                x[s.start] = obj.priors[s.name].loc + k * sd
+                try:
+                    f = float(obj.log_joint(x))
+                except PlanningError:  # e.g. a reward whose values are unbounded there
+                    continue
+                if math.isfinite(f) and f > best:
+                    best, v = f, x
+    return v
 
 
 def find_mode(obj: Objective, v0: torch.Tensor | None = None, *, max_iter: int = 100,
               tol: float = 1e-7, max_step: float = 2.0, progress=None):
-    """The mode of log p(v, D) by Newton's method from ``v0`` (default the priors'
-    locations).
+    """The mode of log p(v, D) by Newton's method from ``v0`` (default
+    :func:`scan_start`).
 
     Each iteration takes g = ∇f and H = ∇²f at v; the step is (−H)⁻¹ g where −H is
     positive definite, else g / max(1, |g|) (gradient ascent), shortened to at most
@@ -34,7 +65,7 @@ def find_mode(obj: Objective, v0: torch.Tensor | None = None, *, max_iter: int =
     Returns:
         ``(v̂ [dim], H [dim, dim] at v̂, converged, iterations)``.
     """
-    v = (obj.start() if v0 is None else v0.detach().to(torch.float64)).clone()
+    v = (scan_start(obj) if v0 is None else v0.detach().to(torch.float64)).clone()
     f, g = obj.value_and_grad(v)
     if not math.isfinite(f):
         raise FitError(f"the log posterior is {f} at the start {v.tolist()}")
