@@ -205,7 +205,8 @@ def make_chefworld(
     Returns:
         A deterministic game with ``C(M + τ, τ)`` states, M + 2 actions per agent and
         N thetas and one reward feature ``"dish"`` (weight 1); ``meta`` holds ``"env_id"``,
-        ``"params"``, ``"recipes"`` (``[theta, ingredient]`` long) and ``"states"`` (``[state, ingredient]`` long).
+        ``"params"``, ``"recipes"`` (``[theta, ingredient]`` long) and ``"states"``
+        (``[state, ingredient]`` long).
 
     Raises:
         ValueError: bad sizes, an invalid recipe (named by index), or more recipes
