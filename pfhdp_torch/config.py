@@ -45,8 +45,8 @@ with ``layout = ["#####", "#S.G#", "#####"]`` and optional ``step_cost``, ``goal
 ``slip``, ``allow_stay``, ``wall_moves`` (``"mask"``: a move into a wall is not offered,
 the default; ``"stay"``: it leaves the person in place), ``gamma``, ``goals``/``starts``
 (``[[row, col], …]``), tile costs in ``[game.tile_costs]`` (``a = 2.0``) and
-``theta_tiles = ["a", "b"]`` with ``costly_tile_cost``. A feature name with a dot is a dotted key in ``[reward]``
-(``tile_cost.a = 2.0``, or quoted ``"tile_cost.a" = 2.0``).
+``theta_tiles = ["a", "b"]`` with ``costly_tile_cost``. A feature name with a dot is a
+dotted key in ``[reward]`` (``tile_cost.a = 2.0``, or quoted ``"tile_cost.a" = 2.0``).
 
 With ``env = "tensors"`` the ``[game]`` section holds the tensors of
 :meth:`CIRLGame.from_tensors` as nested arrays (``reward``, ``next_state`` (with
