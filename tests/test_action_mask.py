@@ -405,3 +405,35 @@ def test_all_optimal_compares_with_offered_actions_only(depth):
         [False, True]), gamma=1.0, action_mask_h=mask)
     tr = Trace("t", torch.tensor([0]), torch.zeros(1, dtype=torch.long), torch.tensor([0]))
     assert ExactLikelihood(TraceSet([tr], game), depth=depth).all_optimal(1.0) == (True, 1.0)
+
+
+def test_all_optimal_check_on_the_tracker_path_ignores_masked_actions():
+    """fit-beta's "every action optimal" check (tracker path, |A_R| > 1) compares the
+    recorded action with the best *offered* one: a masked action of higher Q does not
+    make the recorded, only offered, action look suboptimal."""
+    from pfhdp_torch.config import parse_model
+    from pfhdp_torch.inference.fit import _all_optimal, build_beta_model
+
+    S, AH, AR, TH = 3, 2, 2, 2
+    reward = torch.zeros(S, AH, AR, TH, dtype=F64)
+    reward[0, 1] = 10.0  # the masked action pays most
+    reward[0, 0, :, 0] = 1.0
+    reward[0, 0, :, 1] = 0.5
+    reward[1, 0] = 0.2
+    reward[1, 1] = 0.1
+    nxt = torch.full((S, AH, AR), 1, dtype=torch.long)
+    nxt[1] = 2
+    nxt[2] = 2
+    mask = torch.ones(S, AH, dtype=torch.bool)
+    mask[0, 1] = False
+    cfg = parse_model({"name": "m", "game": {
+        "env": "tensors", "reward": reward.tolist(), "next_state": nxt.tolist(),
+        "terminal": [False, False, True], "action_mask_h": mask.tolist(), "gamma": 0.9},
+        "human": {"depth": 1}, "robot": {"soft_rationality": 3.0},
+        "tracker": {"num_particles": 8, "kappa": 0.0}})
+    game = cfg.build_game(F64)
+    tr = Trace("t", states=torch.tensor([0, 1]), actions_r=torch.tensor([0, 1]),
+               actions_h=torch.tensor([0, 0]))
+    model = build_beta_model(TraceSet([tr], game), cfg)
+    flag, frac = _all_optimal(model, 1.0)
+    assert flag and frac == 1.0

@@ -579,6 +579,9 @@ def _all_optimal(model: BetaModel, beta_trace) -> tuple[bool, float]:
         q = q.gather(-2, idx).squeeze(-2)  # [trace, time, AH, Θ]
         chosen = q.gather(-2, model.actions_h[..., None, None].expand(
             *q.shape[:-2], 1, q.shape[-1])).squeeze(-2)  # [trace, time, Θ]
+        offered = model.game.action_mask_h
+        if offered is not None:  # the best among the actions the state offers
+            q = q.masked_fill(~offered[model.states][..., None], -math.inf)
         best = q.amax(-2)
         tol = 1e3 * torch.finfo(q.dtype).eps * best.abs().clamp_min(1.0)
         opt = (chosen >= best - tol) & model.mask[..., None]  # [trace, time, Θ]
