@@ -33,6 +33,7 @@ from .robot import BayesianRobot
 
 __all__ = [
     "ALGOS",
+    "acting_robot",
     "Agents",
     "build_agents",
     "metrics_rows",
@@ -57,15 +58,27 @@ def _build(cfg: ModelConfig, game: CIRLGame, *, beta: float | None, depth_h: int
     tracker = None
     if tracked:
         tracker = cfg.tracker.build(robot)  # [tracker] of the model file
-    acting = robot
-    game_l = learner_game(game)
-    if game_l is not game:  # an observer game: the learner acts on its own price of a guess
-        plan_l = BeliefSpacePlanner(game_l, depth=depth_r, qstar=value_iteration(game_l),
-                                    **opts)
-        acting = BayesianRobot(plan_l, beta_r=beta_r,
-                               soft_rationality=cfg.robot.soft_rationality,
-                               human_model=cfg.robot.human_model)
+    acting = robot if learner_game(game) is game else acting_robot(cfg, game, beta_r=beta_r,
+                                                                   depth_r=depth_r)
     return Agents(game, human, acting, tracker, human_knows_belief=not tracked)
+
+
+def acting_robot(cfg: ModelConfig, game: CIRLGame, *, beta_r: float | None = None,
+                 depth_r: int | None = None) -> BayesianRobot:
+    """The robot that acts in ``game`` under a model file: the Eq. 4 robot with the file's
+    β_R, depth, λ_R and human model, planning on :func:`~.envs.observer.learner_game`
+    (for an observer game: the learner's own price of a wrong guess, so that it guesses
+    its most probable θ whatever her w). What simulation acts with and what a trace
+    without robot actions is replayed with (:func:`~.inference.replay_robot_actions`)."""
+    if cfg.robot.soft_rationality is None:
+        cfg = cfg.on_game_scale(game, beta_r=cfg.robot_beta if beta_r is None else beta_r)
+    game_l = learner_game(game)
+    depth_r = cfg.robot_depth if depth_r is None else depth_r
+    planner = BeliefSpacePlanner(game_l, depth=depth_r, qstar=value_iteration(game_l),
+                                 **cfg.planner_options)
+    return BayesianRobot(planner, beta_r=cfg.robot_beta if beta_r is None else beta_r,
+                         soft_rationality=cfg.robot.soft_rationality,
+                         human_model=cfg.robot.human_model)
 
 
 ALGOS: dict[str, Callable[..., Agents]] = {

@@ -326,6 +326,8 @@ def prepare_fit(args, command: str) -> FitRun:
     data = load_dataset(args.traces, model=args.model, models_dir=args.models,
                         check=partial(check_game, force=args.force, where=where))
     traces, configs = data.traces, data.configs
+    for note in traces.notes:  # e.g. robot actions replayed from the model file's robot
+        print(f"traces: {note}")
     if args.device is not None:  # the likelihood on the device; β and the summaries on the CPU
         traces = traces.to(args.device)
     for c in configs.values():  # one human model for every game

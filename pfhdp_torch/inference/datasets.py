@@ -74,6 +74,10 @@ def load_dataset(paths, *, models_dir: str | Path | None = None,
         dtype: build the games in this floating type.
         check: called with each model file before its game is built (e.g. a resource
             guard, :func:`~pfhdp_torch.resources.check_game`); it raises to refuse.
+    Traces that leave ``action_r`` out (allowed on games whose transitions ignore it, e.g.
+    observer games) get the model file's acting robot's actions replayed
+    (:func:`~.replay.replay_robot_actions`); ``traces.notes`` says so.
+
     Raises:
         TraceFileError: problems in the files, or a model that cannot be loaded (at the
             trace's ``model`` field); nothing is loaded then.
@@ -85,7 +89,8 @@ def load_dataset(paths, *, models_dir: str | Path | None = None,
         if check is not None:
             check(cfg)
         game = cfg.build_game(dtype)
-        ts = read_traces(paths, game, model_name=cfg.name, format=format)
+        ts = read_traces(paths, game, model_name=cfg.name, format=format,
+                         robot=lambda _key: _replay_robot(cfg, game))
         return Dataset(ts, {next(iter(ts.games)): cfg})
     find = model_finder(models_dir)
     configs: dict[str, ModelConfig] = {}
@@ -98,8 +103,23 @@ def load_dataset(paths, *, models_dir: str | Path | None = None,
         configs[name] = cfg
         return game
 
-    ts = read_traces(paths, models=game_of, format=format)
+    games: dict = {}
+
+    def game_kept(name: str):
+        games[name] = game_of(name)
+        return games[name]
+
+    ts = read_traces(paths, models=game_kept, format=format,
+                     robot=lambda key: _replay_robot(configs[key], games[key]))
     return Dataset(ts, {k: configs[k] for k in ts.games})
+
+
+def _replay_robot(cfg: ModelConfig, game):
+    """The robot whose actions a trace without them is replayed with: the model file's
+    acting robot (:func:`~pfhdp_torch.simulate.acting_robot`)."""
+    from ..simulate import acting_robot
+
+    return acting_robot(cfg, game)
 
 
 def common_setting(configs: dict[str, ModelConfig], section: str, key: str):
