@@ -10,7 +10,8 @@ w = ``--weight`` (the learner's wrong guess costs her w per step). Single-thread
   pedagogical demonstrations (seeds from the repetition), fitted by MAP + Laplace:
   (a) w fitted with β on each group alone (priors LogNormal(0, 1) on β, Normal(0, 5) on
   w): does its 90 % interval cover the truth (0 and ``--weight``)? (b) on both groups
-  together, the literal model (β, w = 0) against the weighted one (β and one w fitted), by PSIS-LOO over traces, split by condition
+  together, the literal model (β, w = 0) against the weighted one (β and one w fitted),
+  by PSIS-LOO over traces, split by condition
   (``pfhdp compare --pair weighted literal --group-by condition``): is the paired gain
   above 2 s.e. in the pedagogical group, and not in the literal one? One JSON row per
   repetition to ``--out``.
