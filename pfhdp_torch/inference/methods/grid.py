@@ -15,7 +15,7 @@ import math
 
 import torch
 
-from ...errors import FitError
+from ...errors import FitError, PlanningError
 from .objective import INTERVAL, Objective, correlation
 from .result import ParamPosterior
 
@@ -32,11 +32,22 @@ def _axes_eval(obj: Objective, axes: list[torch.Tensor], progress, done: int, to
     thetas = []
     with torch.no_grad():
         for i, v in enumerate(pts):
-            table = obj.lik.log_lik_table(obj.values(v), seed=obj.seed)
-            logp[i] = obj.log_prior(v) + obj.lik.log_marginal(table).sum().double()
-            thetas.append(obj.lik.theta_posterior(table).double())
+            try:
+                table = obj.lik.log_lik_table(obj.values(v), seed=obj.seed)
+            except PlanningError as exc:  # the model is undefined here: density 0
+                obj.undefined += 1
+                obj.undefined_reason = str(exc)
+                logp[i] = -math.inf
+                thetas.append(None)
+            else:
+                logp[i] = obj.log_prior(v) + obj.lik.log_marginal(table).sum().double()
+                thetas.append(obj.lik.theta_posterior(table).double())
             if progress is not None:
                 progress(done + i + 1, total, None)
+    if not bool(torch.isfinite(logp).any()):
+        raise FitError(f"the likelihood is undefined at every grid point ({obj.undefined_reason})")
+    like = next(t for t in thetas if t is not None)
+    thetas = [torch.zeros_like(like) if t is None else t for t in thetas]
     return pts, logp, torch.stack(thetas)
 
 
@@ -140,5 +151,5 @@ def fit_grid(obj: Objective, *, size: int | None = None, width: float = 5.0,
     return ParamPosterior(method="grid", names=obj.names, coord_names=obj.coord_names,
                           params=params, correlation=correlation(cov), cov=cov,
                           point=pts[best], draws=draws, theta_posterior=theta_post,
-                          diagnostics=diag, notes=notes,
+                          diagnostics=diag, notes=notes + obj.undefined_note(),
                           grid=(axes, mass.reshape(grid_shape)))

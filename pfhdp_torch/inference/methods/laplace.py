@@ -110,4 +110,5 @@ def fit_map(obj: Objective, *, num_draws: int = 1000, seed: int = 0, max_iter: i
     return ParamPosterior(method="map", names=obj.names, coord_names=obj.coord_names,
                           params=params, correlation=correlation(cov[idx][:, idx]), cov=cov,
                           point=v, draws=draws, theta_posterior=obj.theta_posterior(v),
-                          persons=obj.person_summary(draws), diagnostics=diag, notes=notes)
+                          persons=obj.person_summary(draws), diagnostics=diag,
+                          notes=notes + obj.undefined_note())

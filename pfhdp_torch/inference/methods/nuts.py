@@ -79,7 +79,8 @@ def fit_nuts(obj: Objective, *, num_warmup: int = 500, num_samples: int = 500,
     return ParamPosterior(method="nuts", names=obj.names, coord_names=obj.coord_names,
                           params=params, correlation=correlation(cov[idx][:, idx]), cov=cov,
                           point=point, draws=draws, theta_posterior=theta_post,
-                          persons=obj.person_summary(draws), diagnostics=diag, notes=notes)
+                          persons=obj.person_summary(draws), diagnostics=diag,
+                          notes=notes + obj.undefined_note())
 
 
 def run_chain(potential, start: torch.Tensor, *, num_warmup: int, num_samples: int,

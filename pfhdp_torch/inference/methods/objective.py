@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ...errors import FitError
+from ...errors import FitError, PlanningError
 from ..params import Prior, param_spec
 from .hierarchical import PersonLayout
 
@@ -84,6 +84,7 @@ class Objective:
             self.person_index, self.person_names = None, []
         self.seed = seed
         self.dtype = getattr(lik, "dtype", torch.float64)
+        self.undefined, self.undefined_reason = 0, ""
         slots, start, coords = [], 0, []
         for n in self.names:
             if n in self.per_person:
@@ -140,9 +141,19 @@ class Objective:
         return lp
 
     def log_lik(self, v: torch.Tensor, *, seed: int | None | str = "default") -> torch.Tensor:
-        """Σ_i log p(D_i | x(v)) (θ̂ summed out), 0-d float64."""
+        """Σ_i log p(D_i | x(v)) (θ̂ summed out), 0-d float64.
+
+        Where the model is undefined at x(v) (the likelihood raises
+        :class:`~pfhdp_torch.errors.PlanningError`, e.g. value iteration diverges under
+        a negative step cost with γ = 1) the density is 0: −∞ with a zero gradient
+        (``undefined`` counts such points, ``undefined_reason`` keeps the last message)."""
         seed = self.seed if seed == "default" else seed
-        table = self.lik.log_lik_table(self.values(v), seed=seed)
+        try:
+            table = self.lik.log_lik_table(self.values(v), seed=seed)
+        except PlanningError as exc:
+            self.undefined += 1
+            self.undefined_reason = str(exc)
+            return v.sum().to(torch.float64) * 0 - math.inf
         return self.lik.log_marginal(table).sum().to(torch.float64)
 
     def log_joint(self, v: torch.Tensor, *, seed: int | None | str = "default") -> torch.Tensor:
@@ -155,6 +166,13 @@ class Objective:
         f = self.log_joint(x, **kw)
         (g,) = torch.autograd.grad(f, x)
         return float(f.detach()), g
+
+    def undefined_note(self) -> list[str]:
+        """``[note]`` when the likelihood was undefined at some evaluated points."""
+        if not self.undefined:
+            return []
+        return [f"the likelihood is undefined at {self.undefined} evaluated point(s) (the "
+                f"last: {self.undefined_reason}); they count as zero posterior density"]
 
     def theta_posterior(self, v: torch.Tensor) -> torch.Tensor:
         """p(θ̂_i | D_i, x(v)) ``[trace, theta]`` at one point."""

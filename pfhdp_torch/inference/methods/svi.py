@@ -69,4 +69,5 @@ def fit_svi(obj: Objective, *, num_steps: int = 1000, lr: float = 0.05, num_part
     return ParamPosterior(method="svi", names=obj.names, coord_names=obj.coord_names,
                           params=params, correlation=correlation(cov[idx][:, idx]), cov=cov,
                           point=mu, draws=draws, theta_posterior=obj.theta_posterior(mu),
-                          persons=obj.person_summary(draws), diagnostics=diag, elbo=losses)
+                          persons=obj.person_summary(draws), diagnostics=diag, elbo=losses,
+                          notes=obj.undefined_note())
