@@ -314,3 +314,63 @@ def test_objective_refusals(poisson):
         Objective(lik, PRI_P, per_person=("reward.x",))
     with pytest.raises(FitError, match="method must be one of"):
         run_method(poisson["obj"], "mcmc")
+
+
+# ------------------------------------------------------------------ the real likelihood
+@pytest.fixture(scope="module")
+def tiles():
+    """A 3 × 5 maze with one tile type (cost 2), slip 0.1, depth 0: 30 Boltzmann walks."""
+    from pfhdp_torch.config import parse_model
+    from pfhdp_torch.envs.maze import boltzmann_walks
+    from pfhdp_torch.inference import TraceSet
+
+    cfg = parse_model({"name": "tiles", "game": {
+        "env": "maze-v0", "layout": ["S.aa.", ".#a#.", "..a.G"], "slip": 0.1,
+        "tile_costs": {"a": 2.0}}, "human": {"depth": 0}})
+    game = cfg.build_game(torch.float64)
+    g = torch.Generator().manual_seed(3)
+    trs = boltzmann_walks(game, 1.5, depth=0, num_walks=30, max_steps=20, generator=g,
+                          model="tiles", prefix="w", person=None)
+    return cfg, TraceSet(trs, game)
+
+
+def test_methods_on_the_real_likelihood_beta_alone_equal_fit_beta(tiles):
+    """β alone through the likelihood layer: the methods' MAP/Laplace and grid give
+    fit-beta's numbers (an independent implementation of the same posterior)."""
+    from pfhdp_torch.inference import fit_beta
+    from pfhdp_torch.inference.likelihoods import build_likelihood
+
+    cfg, ts = tiles
+    obj = Objective(build_likelihood(ts, cfg, ("beta",)), {"beta": Prior("LogNormal", 0, 1)})
+    for method in ("map", "grid"):
+        ref = fit_beta(ts, cfg, method=method)
+        p = run_method(obj, method).params["beta"]
+        tol = 1e-5 if method == "map" else 2e-3
+        assert p["mode" if method == "map" else "mean"] == pytest.approx(
+            ref.beta if method == "map" else ref.beta_mean, rel=tol)
+        assert p["lo"] == pytest.approx(ref.beta_lo, rel=tol)
+        assert p["hi"] == pytest.approx(ref.beta_hi, rel=tol)
+
+
+def test_laplace_on_the_real_likelihood_two_parameters(tiles):
+    """β and a tile cost through value iteration: at the MAP the gradient vanishes and the
+    Laplace covariance is the inverse of the Hessian from second differences of the log
+    density's values (no autograd), within 1 %."""
+    from pfhdp_torch.inference.likelihoods import build_likelihood
+
+    cfg, ts = tiles
+    lik = build_likelihood(ts, cfg, ("beta", "reward.tile_cost.a"))
+    obj = Objective(lik, {"beta": Prior("LogNormal", 0, 1),
+                          "reward.tile_cost.a": Prior("Normal", 2.0, 1.0)})
+    r = run_method(obj, "map", num_draws=10)
+    v = r.point
+    assert float(obj.value_and_grad(v)[1].abs().max()) < 1e-6
+    h = 1e-3
+    f = [[float(obj.log_joint(v + torch.tensor([i * h, j * h], dtype=torch.float64)))
+          for j in (-1, 0, 1)] for i in (-1, 0, 1)]
+    H = torch.tensor([[f[2][1] - 2 * f[1][1] + f[0][1], (f[2][2] - f[2][0] - f[0][2] + f[0][0]) / 4],
+                      [0.0, f[1][2] - 2 * f[1][1] + f[1][0]]], dtype=torch.float64) / h ** 2
+    H[1, 0] = H[0, 1]
+    cov = torch.linalg.inv(-H)
+    assert torch.allclose(r.cov, cov, rtol=1e-2, atol=1e-4 * float(cov.diagonal().max()))
+    assert float(r.correlation[0, 1]) != pytest.approx(0.0, abs=0.05)  # correlated
