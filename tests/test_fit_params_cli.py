@@ -181,6 +181,8 @@ def test_tracker_mc_error_against_refits(maze, seeded):
      "one or two shared parameters"),
     (["--params", "beta,robot.soft_rationality", "--loo"], "--loo is available for --params "
                                                            "beta alone"),
+    (["--params", "beta,robot.soft_rationality", "--per-person", "robot.soft_rationality"],
+     "one value per trace for beta only"),
 ])
 def test_fit_refusals(extra, needle, maze, tmp_path, capsys):
     out = tmp_path / "o"
@@ -198,3 +200,39 @@ def test_fit_refuses_an_output_over_its_input(maze, tmp_path, capsys):
                  "beta,robot.soft_rationality", "--out", str(maze["traces"]), "--no-progress"])
     assert code != 0
     assert "--out" in _err(capsys)
+
+
+def test_fit_two_parameters_end_to_end(tmp_path, capsys):
+    """``pfhdp fit --params beta,reward.tile_cost.a`` on a maze with one tile type: fit.json's
+    params and correlation, the fitted model file carries both values (β in [human], the
+    weight in [reward]) and runs; a re-fit into the folder replaces an earlier fit's files
+    as a set (a stale loo.nc is removed)."""
+    from pfhdp_torch.config import load_model
+    from pfhdp_torch.envs.maze import boltzmann_walks
+
+    cfg = parse_model({"name": "tiles", "game": {
+        "env": "maze-v0", "layout": ["S.aa.", ".#a#.", "..a.G"], "slip": 0.1,
+        "tile_costs": {"a": 2.0}}, "human": {"depth": 0}})
+    (tmp_path / "tiles.toml").write_text(cfg.to_toml())
+    game = cfg.build_game(torch.float64)
+    trs = boltzmann_walks(game, 1.5, depth=0, num_walks=30, max_steps=20,
+                          generator=torch.Generator().manual_seed(3), model="tiles",
+                          prefix="w", person=None)
+    tpath = write_traces(tmp_path / "t.jsonl", TraceSet(trs, game))
+    out = tmp_path / "fit"
+    out.mkdir()
+    (out / "loo.nc").write_text("an earlier fit's")
+    assert main(["fit", str(tpath), "--model", str(tmp_path / "tiles.toml"), "--params",
+                 "beta,reward.tile_cost.a", "--method", "map", "--no-progress",
+                 "--out", str(out)]) == 0
+    assert "reward.tile_cost.a = " in capsys.readouterr().out
+    assert not (out / "loo.nc").exists()
+    s = json.loads((out / "fit.json").read_text())
+    assert set(s["params"]) == {"beta", "reward.tile_cost.a"}
+    assert s["correlation"]["names"] == ["beta", "reward.tile_cost.a"]
+    assert s["tracker_mc"]["params_sd"] == {"beta": 0.0, "reward.tile_cost.a": 0.0}
+    fitted = load_model(out / "fitted-model.toml")
+    assert fitted.human.beta == pytest.approx(s["params"]["beta"]["mode"])
+    assert fitted.reward["tile_cost.a"] == pytest.approx(s["params"]["reward.tile_cost.a"]["mode"])
+    g2 = fitted.build_game(torch.float64)
+    assert g2.reward_weight("tile_cost.a") == pytest.approx(fitted.reward["tile_cost.a"])

@@ -77,6 +77,10 @@ def run(args) -> int:
     if unknown:
         raise FitError(f"--per-person {', '.join(unknown)}: not among --params "
                        f"{','.join(names)}")
+    other = [n for n in per_person if n != "beta"]
+    if other:
+        raise FitError(f"--per-person {', '.join(other)}: the model's likelihood takes one "
+                       "value per trace for beta only")
     if names == ("beta",):  # exactly ``pfhdp fit-beta``
         from .cli import run as run_fit_beta
 

@@ -211,6 +211,10 @@ def fit_params(traces: TraceSet, cfg, params: Sequence[str] | str = ("beta",), *
             except ImportError as exc:  # pragma: no cover - the layer ships with the package
                 raise FitError("fitting parameters other than β needs the likelihood layer "
                                "(pfhdp_torch.inference.likelihoods)") from exc
+            other = [n for n in per_person if n != "beta"]
+            if other:
+                raise FitError(f"per-person values of {', '.join(other)}: the model's "
+                               "likelihood takes one value per trace for beta only")
             lik = build_likelihood(traces, cfg, params=names, tracker=tracker,
                                    theta_known=theta_known, seed=seed)
         if tuple(lik.param_names) != names:

@@ -148,8 +148,14 @@ class Objective:
         a negative step cost with γ = 1) the density is 0: −∞ with a zero gradient
         (``undefined`` counts such points, ``undefined_reason`` keeps the last message)."""
         seed = self.seed if seed == "default" else seed
+        vals = self.values(v)
+        bad = [n for n, x in vals.items() if not bool(torch.isfinite(x.detach()).all())]
+        if bad:  # exp(u) overflowed (a far excursion of a sampler or a line search)
+            self.undefined += 1
+            self.undefined_reason = f"{bad[0]} is not finite at u = {v.detach().tolist()}"
+            return v.sum().to(torch.float64) * 0 - math.inf
         try:
-            table = self.lik.log_lik_table(self.values(v), seed=seed)
+            table = self.lik.log_lik_table(vals, seed=seed)
         except PlanningError as exc:
             self.undefined += 1
             self.undefined_reason = str(exc)
