@@ -374,3 +374,25 @@ def test_laplace_on_the_real_likelihood_two_parameters(tiles):
     cov = torch.linalg.inv(-H)
     assert torch.allclose(r.cov, cov, rtol=1e-2, atol=1e-4 * float(cov.diagonal().max()))
     assert float(r.correlation[0, 1]) != pytest.approx(0.0, abs=0.05)  # correlated
+
+
+def test_laplace_steps_over_jumps_finer_than_half_an_sd(gauss):
+    """A log density with a fine ripple (1e-5 sin(10⁴ a): invisible in the values, but its
+    curvature, 10³, swamps the posterior's, ~25) — as a particle tracker's resampling
+    makes it under fixed random numbers: the Hessian over ± half an sd recovers the exact
+    sds (within 5 %) and a note says the density is not smooth; a smooth density gets no
+    such note (the Gaussian tests above)."""
+    obj, mean, cov = gauss
+
+    class Rippled(LinearGaussianLik):
+        def log_lik_table(self, values, *, seed=0):
+            t = super().log_lik_table(values, seed=seed)
+            return t + 1e-5 * torch.sin(1e4 * values["reward.a"]) / self.num_traces
+
+    lik = obj.lik
+    r = run_method(Objective(Rippled(lik.x, lik.y, lik.sigma), obj.priors), "map")
+    assert any("not smooth" in n for n in r.notes)
+    sd = cov.diagonal().sqrt()
+    for j, n in enumerate(obj.names):
+        assert r.params[n]["sd"] == pytest.approx(float(sd[j]), rel=0.05)
+    assert not any("not smooth" in n for n in run_method(obj, "map").notes)

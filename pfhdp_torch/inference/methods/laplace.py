@@ -22,14 +22,16 @@ __all__ = ["find_mode", "fit_map", "laplace_posterior"]
 
 
 def find_mode(obj: Objective, v0: torch.Tensor | None = None, *, max_iter: int = 100,
-              tol: float = 1e-7, max_step: float = 2.0, progress=None):
+              tol: float = 1e-7, rtol: float = 1e-3, max_step: float = 2.0, progress=None):
     """The mode of log p(v, D) by Newton's method from ``v0`` (default the priors'
     locations).
 
     Each iteration takes g = ∇f and H = ∇²f at v; the step is (−H)⁻¹ g where −H is
     positive definite, else g / max(1, |g|) (gradient ascent), shortened to at most
     ``max_step`` in every coordinate and halved until f does not decrease.
-    Converged when the largest step component is below ``tol``.
+    The Hessian is over the default step, or over half the last sd per coordinate where
+    that one is not negative definite (:func:`_concave_hessian`). Converged when every
+    step component is below max(``tol``, ``rtol`` · sd_j), sd_j from the last Hessian.
 
     Returns:
         ``(v̂ [dim], H [dim, dim] at v̂, converged, iterations)``.
@@ -39,11 +41,13 @@ def find_mode(obj: Objective, v0: torch.Tensor | None = None, *, max_iter: int =
     if not math.isfinite(f):
         raise FitError(f"the log posterior is {f} at the start {v.tolist()}")
     converged, it = False, 0
+    sd = _prior_sd(obj)
     for it in range(1, max_iter + 1):
-        H = obj.hessian(v)
+        H = _concave_hessian(obj, v, sd)
         try:
             torch.linalg.cholesky(-H)
             step = torch.linalg.solve(-H, g)
+            sd = torch.linalg.inv(-H).diagonal().clamp_min(0).sqrt()
         except RuntimeError:
             step = g / max(1.0, float(g.norm()))
         if not bool(torch.isfinite(step).all()):
@@ -61,7 +65,7 @@ def find_mode(obj: Objective, v0: torch.Tensor | None = None, *, max_iter: int =
         f, g = obj.value_and_grad(v)
         if progress is not None:
             progress(it, max_iter, -f)
-        if float(step.abs().max()) < tol:
+        if bool((step.abs() < torch.clamp(rtol * sd, min=tol)).all()):
             converged = True
             break
     H = obj.hessian(v)
@@ -70,6 +74,29 @@ def find_mode(obj: Objective, v0: torch.Tensor | None = None, *, max_iter: int =
     except RuntimeError:
         converged = False
     return v, H, converged, it
+
+
+def _prior_sd(obj: Objective) -> torch.Tensor:
+    sd = torch.ones(obj.dim, dtype=torch.float64)
+    for n in obj.names:
+        sd[obj.index(n)] = obj.priors[n].scale
+    return sd
+
+
+def _wide_step(obj: Objective, sd: torch.Tensor) -> torch.Tensor:
+    """Steps of half an sd per coordinate, at least the default step, at most 0.5."""
+    return (0.5 * sd).clamp(min=obj.hessian_step, max=0.5)
+
+
+def _concave_hessian(obj: Objective, v: torch.Tensor, sd: torch.Tensor) -> torch.Tensor:
+    """The Hessian over the default step, or, where that is not negative definite (jumps
+    finer than the step), over half the last known sd per coordinate."""
+    H = obj.hessian(v)
+    try:
+        torch.linalg.cholesky(-H)
+        return H
+    except RuntimeError:
+        return obj.hessian(v, h=_wide_step(obj, sd))
 
 
 def laplace_posterior(obj: Objective, v: torch.Tensor, H: torch.Tensor
@@ -88,12 +115,48 @@ def laplace_posterior(obj: Objective, v: torch.Tensor, H: torch.Tensor
                                      "intervals fall back to the priors' spread"]
 
 
+#: how far (relative) the posterior sds from the Hessian over ± half an sd may differ from
+#: those over the default step before the log density counts as not smooth
+SMOOTH_SLACK = 0.1
+
+
+def _smoothness_check(obj: Objective, v: torch.Tensor, H: torch.Tensor,
+                      cov: torch.Tensor | None):
+    """The Hessian again with steps of half the Laplace sd per coordinate (at least the
+    default step, at most 0.5; the priors' sds where the default-step Hessian is not
+    concave, ``cov=None``): a likelihood with jumps finer than that (a particle tracker's
+    resampling under fixed random numbers) gives a Hessian over the default step that
+    says little about the posterior's width. Where the two sets of sds differ by more
+    than :data:`SMOOTH_SLACK` (or only the wide one is concave), the wide one is kept
+    with a note. Returns ``(H, notes)``."""
+    sd = _prior_sd(obj) if cov is None else cov.diagonal().clamp_min(0).sqrt()
+    H2 = obj.hessian(v, h=_wide_step(obj, sd))
+    try:
+        sd2 = torch.linalg.inv(-H2).diagonal().sqrt()
+        torch.linalg.cholesky(-H2)
+    except RuntimeError:
+        return H, []  # neither is concave: the prior's spread (laplace_posterior's note)
+    if cov is not None:
+        rel = ((sd2 - sd) / sd).abs()
+        if bool(torch.isfinite(rel).all()) and float(rel.max()) <= SMOOTH_SLACK:
+            return H, []
+    return H2, [f"the log posterior is not smooth at the scale of the Hessian's default step "
+                f"(posterior sds {[round(float(x), 4) for x in sd]} over ± {obj.hessian_step:g}"
+                f", {[round(float(x), 4) for x in sd2]} over ± half an sd): the Laplace "
+                "approximation uses the latter; --method nuts or grid gives the posterior "
+                "itself"]
+
+
 def fit_map(obj: Objective, *, num_draws: int = 1000, seed: int = 0, max_iter: int = 100,
             progress=None) -> ParamPosterior:
     """MAP + Laplace: :func:`find_mode`, then N(v̂, (−H)⁻¹); ``num_draws`` draws of it
     (for the per-person summaries and the ArviZ export)."""
     v, H, ok, iters = find_mode(obj, max_iter=max_iter, progress=progress)
     cov, notes = laplace_posterior(obj, v, H)
+    H2, smooth_notes = _smoothness_check(obj, v, H, cov if not notes else None)
+    if smooth_notes:
+        cov, notes = laplace_posterior(obj, v, H2)
+        notes = smooth_notes + notes
     if not ok:
         notes.append(f"Newton's method did not converge in {iters} iterations (or the "
                      "Hessian at its last point is not negative definite); the estimate is "

@@ -186,18 +186,25 @@ class Objective:
             return self.lik.theta_posterior(self.lik.log_lik_table(self.values(v),
                                                                    seed=self.seed)).double()
 
-    def hessian(self, v: torch.Tensor, *, h: float | None = None) -> torch.Tensor:
+    @property
+    def hessian_step(self) -> float:
+        """The default step h of :meth:`hessian`: 10⁻³ in float64, 2·10⁻² otherwise."""
+        return 1e-3 if self.dtype == torch.float64 else 2e-2
+
+    def hessian(self, v: torch.Tensor, *, h: float | torch.Tensor | None = None
+                ) -> torch.Tensor:
         """∇² log p(v, D) ``[dim, dim]`` by central differences of autograd gradients,
-        H[:, j] = (∇f(v + h e_j) − ∇f(v − h e_j)) / 2h (error O(h²)), symmetrised;
-        ``h`` defaults to 10⁻³ in float64 and 2·10⁻² for a lower-precision likelihood."""
-        if h is None:
-            h = 1e-3 if self.dtype == torch.float64 else 2e-2
+        H[:, j] = (∇f(v + h_j e_j) − ∇f(v − h_j e_j)) / 2h_j (error O(h²)), symmetrised;
+        ``h``: one step or one per coordinate ``[dim]`` (default :attr:`hessian_step`)."""
+        h = torch.as_tensor(self.hessian_step if h is None else h, dtype=torch.float64)
+        h = h.expand(self.dim)
         v = v.detach().to(torch.float64)
         cols = []
         for j in range(self.dim):
             e = torch.zeros_like(v)
-            e[j] = h
-            cols.append((self.value_and_grad(v + e)[1] - self.value_and_grad(v - e)[1]) / (2 * h))
+            e[j] = h[j]
+            cols.append((self.value_and_grad(v + e)[1] - self.value_and_grad(v - e)[1])
+                        / (2 * float(h[j])))
         H = torch.stack(cols, 1)
         return (H + H.T) / 2
 
