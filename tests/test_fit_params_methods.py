@@ -225,14 +225,30 @@ def test_nuts_moments_within_mc_error(poisson):
 
 
 def test_svi_against_brute_force(poisson):
-    """The Gaussian guide on u = (log β, log λ) matches the posterior's first two moments
-    to within the posterior's departure from Gaussian (means within 0.15 sd, sds 15 %)."""
+    """The Gaussian guide on u = (log β, log λ): its mean within 0.15 posterior sd of the
+    brute-force mean; as the ELBO's maximiser over Gaussians its ELBO is at least the
+    Laplace Gaussian's (both estimated with the same 4000 standard-normal draws, within 3
+    MC s.e.); its sds within 25 % (reverse-KL fits shrink a skewed posterior's spread:
+    measured 0.225 against the exact 0.278 for log λ)."""
     obj = poisson["obj"]
     r = run_method(obj, "svi", num_steps=600, seed=1)
     for j, n in enumerate(obj.names):
         sd = math.sqrt(poisson["cov"][j, j])
         assert float(r.point[obj.index(n)]) == pytest.approx(poisson["mean"][j], abs=0.15 * sd)
-        assert math.sqrt(float(r.cov[j, j])) == pytest.approx(sd, rel=0.15)
+        assert math.sqrt(float(r.cov[j, j])) == pytest.approx(sd, rel=0.25)
+    lap = run_method(obj, "map", num_draws=10)
+    z = torch.randn(4000, 2, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+
+    def elbo(mu, cov):
+        L = torch.linalg.cholesky(cov)
+        with torch.no_grad():
+            lp = torch.stack([obj.log_joint(mu + L @ e) for e in z])
+        ent = float(L.diagonal().log().sum()) + math.log(2 * math.pi * math.e)  # k = 2
+        return float(lp.mean()) + ent, float(lp.std()) / math.sqrt(len(z))
+
+    e_svi, se_svi = elbo(r.point, r.cov)
+    e_lap, se_lap = elbo(lap.point, lap.cov)
+    assert e_svi >= e_lap - 3 * math.hypot(se_svi, se_lap)
 
 
 # ------------------------------------------------------------------ per person
