@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ...errors import FitError
+from ...errors import FitError, PlanningError
 from ..params import Prior, param_spec
 from .hierarchical import PersonLayout
 
@@ -84,6 +84,7 @@ class Objective:
             self.person_index, self.person_names = None, []
         self.seed = seed
         self.dtype = getattr(lik, "dtype", torch.float64)
+        self.undefined, self.undefined_reason = 0, ""
         slots, start, coords = [], 0, []
         for n in self.names:
             if n in self.per_person:
@@ -140,9 +141,25 @@ class Objective:
         return lp
 
     def log_lik(self, v: torch.Tensor, *, seed: int | None | str = "default") -> torch.Tensor:
-        """Σ_i log p(D_i | x(v)) (θ̂ summed out), 0-d float64."""
+        """Σ_i log p(D_i | x(v)) (θ̂ summed out), 0-d float64.
+
+        Where the model is undefined at x(v) (the likelihood raises
+        :class:`~pfhdp_torch.errors.PlanningError`, e.g. value iteration diverges under
+        a negative step cost with γ = 1) the density is 0: −∞ with a zero gradient
+        (``undefined`` counts such points, ``undefined_reason`` keeps the last message)."""
         seed = self.seed if seed == "default" else seed
-        table = self.lik.log_lik_table(self.values(v), seed=seed)
+        vals = self.values(v)
+        bad = [n for n, x in vals.items() if not bool(torch.isfinite(x.detach()).all())]
+        if bad:  # exp(u) overflowed (a far excursion of a sampler or a line search)
+            self.undefined += 1
+            self.undefined_reason = f"{bad[0]} is not finite at u = {v.detach().tolist()}"
+            return v.sum().to(torch.float64) * 0 - math.inf
+        try:
+            table = self.lik.log_lik_table(vals, seed=seed)
+        except PlanningError as exc:
+            self.undefined += 1
+            self.undefined_reason = str(exc)
+            return v.sum().to(torch.float64) * 0 - math.inf
         return self.lik.log_marginal(table).sum().to(torch.float64)
 
     def log_joint(self, v: torch.Tensor, *, seed: int | None | str = "default") -> torch.Tensor:
@@ -156,24 +173,38 @@ class Objective:
         (g,) = torch.autograd.grad(f, x)
         return float(f.detach()), g
 
+    def undefined_note(self) -> list[str]:
+        """``[note]`` when the likelihood was undefined at some evaluated points."""
+        if not self.undefined:
+            return []
+        return [f"the likelihood is undefined at {self.undefined} evaluated point(s) (the "
+                f"last: {self.undefined_reason}); they count as zero posterior density"]
+
     def theta_posterior(self, v: torch.Tensor) -> torch.Tensor:
         """p(θ̂_i | D_i, x(v)) ``[trace, theta]`` at one point."""
         with torch.no_grad():
             return self.lik.theta_posterior(self.lik.log_lik_table(self.values(v),
                                                                    seed=self.seed)).double()
 
-    def hessian(self, v: torch.Tensor, *, h: float | None = None) -> torch.Tensor:
+    @property
+    def hessian_step(self) -> float:
+        """The default step h of :meth:`hessian`: 10⁻³ in float64, 2·10⁻² otherwise."""
+        return 1e-3 if self.dtype == torch.float64 else 2e-2
+
+    def hessian(self, v: torch.Tensor, *, h: float | torch.Tensor | None = None
+                ) -> torch.Tensor:
         """∇² log p(v, D) ``[dim, dim]`` by central differences of autograd gradients,
-        H[:, j] = (∇f(v + h e_j) − ∇f(v − h e_j)) / 2h (error O(h²)), symmetrised;
-        ``h`` defaults to 10⁻³ in float64 and 2·10⁻² for a lower-precision likelihood."""
-        if h is None:
-            h = 1e-3 if self.dtype == torch.float64 else 2e-2
+        H[:, j] = (∇f(v + h_j e_j) − ∇f(v − h_j e_j)) / 2h_j (error O(h²)), symmetrised;
+        ``h``: one step or one per coordinate ``[dim]`` (default :attr:`hessian_step`)."""
+        h = torch.as_tensor(self.hessian_step if h is None else h, dtype=torch.float64)
+        h = h.expand(self.dim)
         v = v.detach().to(torch.float64)
         cols = []
         for j in range(self.dim):
             e = torch.zeros_like(v)
-            e[j] = h
-            cols.append((self.value_and_grad(v + e)[1] - self.value_and_grad(v - e)[1]) / (2 * h))
+            e[j] = h[j]
+            cols.append((self.value_and_grad(v + e)[1] - self.value_and_grad(v - e)[1])
+                        / (2 * float(h[j])))
         H = torch.stack(cols, 1)
         return (H + H.T) / 2
 
