@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 import tomllib
 import torch
@@ -236,3 +237,32 @@ def test_fit_two_parameters_end_to_end(tmp_path, capsys):
     assert fitted.reward["tile_cost.a"] == pytest.approx(s["params"]["reward.tile_cost.a"]["mode"])
     g2 = fitted.build_game(torch.float64)
     assert g2.reward_weight("tile_cost.a") == pytest.approx(fitted.reward["tile_cost.a"])
+
+
+def test_fit_loo_with_several_parameters_is_the_draws_log_likelihood(maze, tmp_path, capsys):
+    """``pfhdp fit --params beta,reward.step_cost --loo`` writes loo.nc whose pointwise
+    values are log p(D_i | x⁽ˢ⁾) at its posterior draws (checked at two draws against the
+    likelihood layer in float64, to float32 round-off), and ``compare`` ranks it against the β-only fit."""
+    import arviz as az
+
+    from pfhdp_torch.inference.likelihoods import build_likelihood
+
+    common = [str(maze["traces"]), "--model", str(maze["model"]), "--no-progress", "--loo"]
+    assert main(["fit", *common, "--params", "beta,reward.step_cost", "--tracker-seeds", "1",
+                 "--out", str(tmp_path / "two")]) == 0
+    assert main(["fit", *common, "--params", "beta", "--out", str(tmp_path / "one")]) == 0
+    idata = az.from_netcdf(tmp_path / "two" / "loo.nc")
+    ll = idata.log_likelihood["traces"].values.reshape(-1, len(maze["ts"]))
+    b = idata.posterior["beta"].values.reshape(-1)
+    c = idata.posterior["reward.step_cost"].values.reshape(-1)
+    lik = build_likelihood(maze["ts"], maze["cfg"], params=("beta", "reward.step_cost"))
+    for s in (0, len(b) - 1):
+        with torch.no_grad():
+            want = lik.log_marginal(lik.log_lik_table({
+                "beta": torch.tensor(b[s], dtype=torch.float64),
+                "reward.step_cost": torch.tensor(c[s], dtype=torch.float64)}))
+        # the command line computes in float32, the reference in float64
+        np.testing.assert_allclose(ll[s], want.numpy(), rtol=2e-5, atol=1e-5)
+    capsys.readouterr()
+    assert main(["compare", str(tmp_path / "two"), str(tmp_path / "one")]) == 0
+    assert "PSIS-LOO over 12 traces" in capsys.readouterr().out
