@@ -14,6 +14,7 @@ in one thread and one process; each is timed as the median of ``--reps`` calls a
 reported as a ratio to the first (absolute times vary with the machine).
 
     python benchmarks/bench_param_grad.py --traces 4 --steps 100 --reps 3
+    python benchmarks/bench_param_grad.py --traces 4 --steps 100 --reps 3 --tracker exact
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--model", default="chefworld-4x3")
+    ap.add_argument("--tracker", choices=("file", "exact"), default="file",
+                    help="the model file's tracker, or the exact one (b_H = b_R)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = load_model(args.model)
@@ -62,7 +65,8 @@ def main(argv=None) -> None:
           f"one thread, median of {args.reps}")
     base = None
     for names, share in LISTS:
-        lik = build_likelihood(ts, cfg, names, share_beta=share)
+        lik = build_likelihood(ts, cfg, names, share_beta=share,
+                               tracker=None if args.tracker == "file" else "exact")
         sec = _gradient_seconds(lik, args.reps)
         base = base or sec
         label = ", ".join(names) + (" (share-β)" if share else "")
