@@ -347,3 +347,23 @@ def test_masked_maze_weights_at_depth_0_and_1():
             return lik.log_marginal(lik.log_lik_table({"beta": b, "reward.tile_cost.a": w}))
 
         assert torch.autograd.gradcheck(f, (torch.tensor(0.7, dtype=F64, requires_grad=True),))
+
+
+def test_many_games_beta_only_with_trackers():
+    # depth 1: each game's own tracker model (the fit's multi-game model); the Monte-Carlo
+    # error re-runs every game's tracker
+    cfg0, cfg1 = _cfg(1), _cfg(1)
+    cfg1.name = "other"
+    mixed = TraceSet([_trace("a", HISTORIES[0]), _trace("c", HISTORIES[1])],
+                     games={"tiny-features": _game(), "other": _game("other")},
+                     game_keys=["tiny-features", "other"])
+    cfgs = {"tiny-features": cfg0, "other": cfg1}
+    b = {"beta": torch.tensor(1.3, dtype=F64)}
+    lik = build_likelihood(mixed, cfgs, ("beta",), tracker=_exact())
+    full = build_likelihood(mixed, cfgs, ALL, tracker=_exact())
+    torch.testing.assert_close(lik.log_lik_table(b), full.log_lik_table(b), atol=1e-10, rtol=0)
+    rows = lik.tracker_log_lik(b, range(2))
+    torch.testing.assert_close(rows[1], lik.log_marginal(lik.log_lik_table(b)))
+    pf = build_likelihood(mixed, cfgs, ("beta",), tracker=TrackerSettings(
+        num_particles=10, kappa=200.0, atoms=_atoms()))
+    assert float(pf.tracker_log_lik(b, range(6)).std(0).min()) > 0.0

@@ -83,19 +83,18 @@ class ModelGroup(_Group):
         beta = self._beta(vals)
         if not retrack:
             return self.model.log_lik_table(beta, seed=seed)
-        parts = (self.model.parts if isinstance(self.model, MultiGameBetaModel)
-                 else {None: self.model})
-        if not any(type(p) is BetaModel for p in parts.values()):
-            return self.model.log_lik_table(beta, seed=seed)  # no tracker: nothing random
-        tabs, TH = [], self.model.log_lik_table(beta, seed=seed).shape[-1]
+        if not isinstance(self.model, MultiGameBetaModel):
+            return _retracked_table(self.model, beta, seed)
+        parts = self.model.parts
+        TH = self.model.num_thetas
+        tabs = []
         for k, part in parts.items():
             b = beta
-            if isinstance(beta, torch.Tensor) and beta.dim() == 1 and k is not None:
+            if isinstance(beta, torch.Tensor) and beta.dim() == 1:
                 b = beta[self.model.index[k]]
             tab = _retracked_table(part, b, seed)
             tabs.append(torch.nn.functional.pad(tab, (0, TH - tab.shape[-1])))
-        if k is None:
-            return tabs[0]
+        # the games' rows stacked in part order, then put back in the set's trace order
         return torch.cat(tabs).index_select(0, self.model._unstack)
 
 
