@@ -112,6 +112,13 @@ def _fit(traces, cfg, params, *, wide: bool = False):
                       priors=priors)
 
 
+def _done(path) -> set:
+    """The repetitions already in ``path`` (a killed run resumes where it stopped)."""
+    if not path or not Path(path).exists():
+        return set()
+    return {json.loads(x)["rep"] for x in Path(path).read_text().splitlines() if x}
+
+
 def recovery(args) -> int:
     from pfhdp_torch.inference import TraceSet
     from pfhdp_torch.inference.compare import compare_idata, compare_pair, load_fits, write_loo
@@ -120,9 +127,7 @@ def recovery(args) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="teach-"))
     cfg = load_cfg(tmp)
     game = cfg.build_game()
-    done = set()
-    if args.out and Path(args.out).exists():
-        done = {json.loads(x)["rep"] for x in Path(args.out).read_text().splitlines() if x}
+    done = _done(args.out)
     for rep in range(args.reps):
         if rep in done:
             continue
@@ -173,9 +178,7 @@ def sbc(args) -> int:
     cfg = load_cfg(tmp)
     game = cfg.build_game()
     L = 99
-    done = set()
-    if args.out and Path(args.out).exists():
-        done = {json.loads(x)["rep"] for x in Path(args.out).read_text().splitlines() if x}
+    done = _done(args.out)
     for rep in range(args.reps):
         if rep in done:
             continue

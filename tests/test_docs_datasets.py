@@ -6,36 +6,18 @@ from __future__ import annotations
 
 import json
 import re
-import shlex
 from pathlib import Path
 
 import pytest
-
-from pfhdp_torch.cli import main
-
-DOC = Path(__file__).resolve().parents[1] / "docs" / "datasets.md"
-
-
-def _blocks():
-    text = DOC.read_text()
-    return [(m.group(1), m.group(2)) for m in
-            re.finditer(r"```(python|console)\n(.*?)```", text, flags=re.S)]
+from _docpage import blocks, run_page
 
 
 def test_datasets_page_runs(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    ns: dict = {}
-    blocks = _blocks()
-    assert sum(k == "python" for k, _ in blocks) >= 6 and any(k == "console" for k, _ in blocks)
-    for kind, body in blocks:
-        if kind == "python":
-            exec(compile(body, f"{DOC.name}:python", "exec"), ns)  # noqa: S102
-            continue
-        for line in body.splitlines():
-            if line.startswith("$ pfhdp "):
-                argv = shlex.split(line[len("$ pfhdp "):]) + ["--no-progress"] * (
-                    line.startswith("$ pfhdp fit-beta"))
-                assert main(argv) == 0, line
+    kinds = [k for k, _ in blocks("datasets.md")]
+    assert kinds.count("python") >= 6 and "console" in kinds
+    ns = run_page("datasets.md", extra_args=lambda line: ["--no-progress"] * (
+        line.startswith("$ pfhdp fit-beta")))
     out = capsys.readouterr().out
     # the conversion: one trace per (participant, maze, episode), every move kept
     n_rows = len(Path("moves.csv").read_text().splitlines()) - 1
@@ -71,9 +53,9 @@ def test_datasets_page_bad_conversion_is_reported(tmp_path, monkeypatch, bad, wh
 
     monkeypatch.chdir(tmp_path)
     ns: dict = {}
-    for kind, body in _blocks()[:5]:
+    for kind, body in blocks("datasets.md")[:5]:
         if kind == "python":
-            exec(compile(body, f"{DOC.name}:python", "exec"), ns)  # noqa: S102
+            exec(compile(body, "datasets.md:python", "exec"), ns)  # noqa: S102
     rows = Path("traces.csv").read_text().splitlines()
     bad(rows)
     Path("traces.csv").write_text("\n".join(rows) + "\n")

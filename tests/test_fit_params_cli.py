@@ -266,3 +266,11 @@ def test_fit_loo_with_several_parameters_is_the_draws_log_likelihood(maze, tmp_p
     capsys.readouterr()
     assert main(["compare", str(tmp_path / "two"), str(tmp_path / "one")]) == 0
     assert "PSIS-LOO over 12 traces" in capsys.readouterr().out
+
+
+def test_bench_recovery_params_smoke(capsys):
+    from _bench import run_benchmark
+
+    assert run_benchmark("bench_recovery_params", "maze", "--smoke") == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {"beta", "reward.tile_cost.a"} <= set(row)

@@ -304,3 +304,11 @@ def test_recorded_rewards_are_the_tasks(tmp_path):
     other = make_maze(LAYOUT, theta_tiles=["a", "b"], costly_tile_cost=1.0).to(F64)
     with pytest.raises(TraceFileError, match="reward"):
         read_traces(path, observer_game(other))
+
+
+def test_bench_teaching_smoke(capsys):
+    from _bench import run_benchmark
+
+    assert run_benchmark("bench_teaching", "recovery", "--smoke") == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {"literal", "pedagogical", "compare", "found"} <= set(row)

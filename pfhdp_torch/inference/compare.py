@@ -265,13 +265,7 @@ def _loo_groups(result, model, *, chains: int, label: str | None, max_draws: int
     import xarray as xr
 
     ll = pointwise_log_likelihood(model, result, max_draws=max_draws)
-    n_draw = ll.shape[0] // chains
-    if n_draw < 1:
-        raise FitError(f"need at least {chains} posterior draws, got {ll.shape[0]}")
-
-    def shape(x):
-        x = x[: chains * n_draw].detach().double().cpu().numpy()
-        return x.reshape(chains, n_draw, *x.shape[1:])
+    n_draw, shape = _chain_layout(ll.shape[0], chains)
 
     cd = {"chain": np.arange(chains), "draw": np.arange(n_draw)}
     trace_ids = list(result.trace_ids)
@@ -331,6 +325,21 @@ def params_pointwise_log_likelihood(result, *, max_draws: int | None = None
     return torch.stack(rows)
 
 
+def _chain_layout(num_draws: int, chains: int):
+    """``(draws per chain, shape)``: ``shape(x)`` keeps the first chains · n draws of
+    ``x [draw, …]`` as numpy ``[chain, draw, …]`` (the independent draws of MAP, SVI or
+    a grid split into pseudo-chains)."""
+    n_draw = num_draws // chains
+    if n_draw < 1:
+        raise FitError(f"need at least {chains} posterior draws, got {num_draws}")
+
+    def shape(x):
+        x = x[: chains * n_draw].detach().double().cpu().numpy()
+        return x.reshape(chains, n_draw, *x.shape[1:])
+
+    return n_draw, shape
+
+
 def _params_loo_groups(result, traces, *, chains: int, label: str | None,
                        max_draws: int | None) -> dict:
     """:func:`_loo_groups` of a fit of several parameters: ``posterior`` holds each fitted
@@ -340,13 +349,7 @@ def _params_loo_groups(result, traces, *, chains: int, label: str | None,
     import xarray as xr
 
     ll = params_pointwise_log_likelihood(result, max_draws=max_draws)
-    n_draw = ll.shape[0] // chains
-    if n_draw < 1:
-        raise FitError(f"need at least {chains} posterior draws, got {ll.shape[0]}")
-
-    def shape(x):
-        x = x[: chains * n_draw].detach().double().cpu().numpy()
-        return x.reshape(chains, n_draw, *x.shape[1:])
+    n_draw, shape = _chain_layout(ll.shape[0], chains)
 
     obj = result.objective
     draws = result.posterior.draws[: chains * n_draw]
