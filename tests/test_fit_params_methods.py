@@ -412,3 +412,52 @@ def test_laplace_steps_over_jumps_finer_than_half_an_sd(gauss):
     for j, n in enumerate(obj.names):
         assert r.params[n]["sd"] == pytest.approx(float(sd[j]), rel=0.05)
     assert not any("not smooth" in n for n in run_method(obj, "map").notes)
+
+
+class _TwoBumps:
+    """One signed weight w, log-likelihood log(0.05 e^{−w²/(2·0.4²)} + e^{−(w−3)²/2}) (one
+    trace, |Θ| = 1): a local mode at the prior's location 0 (where Newton starts) and
+    the global one at 3 — the shape of an observer's cost, whose likelihood has a
+    local mode at the guesses' tie w = 0 (docs/teaching.md)."""
+
+    dtype = torch.float64
+    tracker_description = "none (analytic)"
+    param_names = ("reward.w",)
+    num_traces = 1
+
+    def defaults(self):
+        return {"reward.w": 0.0}
+
+    def log_lik_table(self, values, *, seed=0):
+        w = values["reward.w"]
+        comp = torch.stack([math.log(0.05) - 0.5 * (w / 0.4) ** 2,
+                            -0.5 * (w - 3.0) ** 2])
+        return torch.logsumexp(comp, 0).reshape(1, 1)
+
+    def log_marginal(self, table):
+        return table[:, 0]
+
+    def theta_posterior(self, table):
+        return torch.ones_like(table)
+
+    def tracker_log_lik(self, values, seeds):
+        return self.log_marginal(self.log_lik_table(values))[None].expand(len(seeds), -1)
+
+
+def test_map_starts_from_the_best_scanned_point_not_a_local_mode():
+    """With the prior Normal(0, 2) the MAP of the two-bump likelihood is near 2.4 (the
+    brute-force maximum of the log joint on a fine grid); Newton from the prior's
+    location alone stays at the local mode near 0. (Fails when find_mode starts at
+    obj.start() instead of scan_start(obj), tried.)"""
+    from pfhdp_torch.inference.methods.laplace import find_mode, scan_start
+
+    obj = Objective(_TwoBumps(), {"reward.w": Prior("Normal", 0.0, 2.0)})
+    grid = torch.linspace(-2, 6, 8001, dtype=torch.float64)
+    with torch.no_grad():
+        lj = torch.stack([obj.log_joint(g.reshape(1)) for g in grid[::10]])
+    best = float(grid[::10][int(lj.argmax())])
+    v, _, ok, _ = find_mode(obj)
+    assert ok and float(v[0]) == pytest.approx(best, abs=0.02)
+    assert float(scan_start(obj)[0]) == pytest.approx(2.0)  # loc + 1 sd: the best scanned
+    local, _, _, _ = find_mode(obj, obj.start())  # the prior's location: the local mode
+    assert abs(float(local[0])) < 0.5

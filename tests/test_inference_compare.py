@@ -82,8 +82,9 @@ def test_pointwise_log_likelihood_is_the_per_trace_marginal():
             torch.testing.assert_close(ll[s, i], lp.double())
 
 
-def test_compare_cli_and_mismatched_traces(tmp_path, capsys):
-    ts, cfgs = _dataset(depth=0, seed=2, walks=8)
+def _depth_fits(tmp_path, ts, cfgs, *extra):
+    """The traces and their model folder in ``tmp_path``, fitted at depth 0 and 1 with
+    ``--loo`` into ``d0`` and ``d1``; returns ``(trace file, model folder)``."""
     mdir = tmp_path / "models"
     mdir.mkdir()
     for name, c in cfgs.items():
@@ -91,7 +92,13 @@ def test_compare_cli_and_mismatched_traces(tmp_path, capsys):
     f = write_traces(tmp_path / "t.jsonl", ts)
     for d in (0, 1):
         assert main(["fit-beta", str(f), "--models", str(mdir), "--depth", str(d), "--loo",
-                     "--out", str(tmp_path / f"d{d}"), "--no-progress", "--steps", "30"]) == 0
+                     "--out", str(tmp_path / f"d{d}"), "--no-progress", *extra]) == 0
+    return f, mdir
+
+
+def test_compare_cli_and_mismatched_traces(tmp_path, capsys):
+    ts, cfgs = _dataset(depth=0, seed=2, walks=8)
+    f, mdir = _depth_fits(tmp_path, ts, cfgs, "--steps", "30")
     capsys.readouterr()
     plot = tmp_path / "cmp.png"
     assert main(["compare", str(tmp_path / "d0"), str(tmp_path / "d1"), "--plot", str(plot),
@@ -300,14 +307,7 @@ def test_compare_pair_group_by_cli(tmp_path, capsys):
     ts, cfgs = _dataset(depth=1, seed=5, walks=30)
     for i, tr in enumerate(ts):
         tr.meta["condition"] = "a" if i % 2 else "b"
-    mdir = tmp_path / "models"
-    mdir.mkdir()
-    for name, c in cfgs.items():
-        (mdir / f"{name}.toml").write_text(c.to_toml())
-    f = write_traces(tmp_path / "t.jsonl", ts)
-    for d in (0, 1):
-        assert main(["fit-beta", str(f), "--models", str(mdir), "--depth", str(d), "--loo",
-                     "--out", str(tmp_path / f"d{d}"), "--no-progress"]) == 0
+    _depth_fits(tmp_path, ts, cfgs)
     capsys.readouterr()
     fits = [str(tmp_path / "d0"), str(tmp_path / "d1")]
     out = {k: tmp_path / f"{k}.{e}" for k, e in (("pt", "png"), ("ps", "png"), ("j", "json"))}

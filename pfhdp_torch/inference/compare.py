@@ -624,6 +624,18 @@ def _group_colours(keys):
     return names, {g: f"C{i % 10}" for i, g in enumerate(names)}
 
 
+def _finish_pair_plot(fig, ax, pair: dict, keys, path: Path, xlabel: str, ylabel: str
+                      ) -> None:
+    """The common end of the pair figures: the zero line, labels, the groups' legend,
+    written as PNG."""
+    ax.axhline(0.0, color="0.6", lw=1)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if any(keys):
+        ax.legend(fontsize=8, title=pair.get("group_by"))
+    fig.savefig(path, dpi=110, format="png")
+
+
 def _plot_traces(pair: dict, ks: dict, keys, path: Path) -> None:
     """Per-trace paired differences d_i of one pair, sorted, coloured by group; traces
     whose k̂ > 0.7 in either fit are drawn hollow."""
@@ -642,12 +654,8 @@ def _plot_traces(pair: dict, ks: dict, keys, path: Path) -> None:
         ys = [d[order[r]] for r in xs]
         face = [("none" if ids[order[r]] in bad else col[g]) for r in xs]
         ax.scatter(xs, ys, s=14, edgecolors=col[g], facecolors=face, label=g or None)
-    ax.axhline(0.0, color="0.6", lw=1)
-    ax.set_xlabel("trace (sorted by the difference)")
-    ax.set_ylabel(f"elpd_i({pair['a']}) − elpd_i({pair['b']})")
-    if any(keys):
-        ax.legend(fontsize=8, title=pair.get("group_by"))
-    fig.savefig(path, dpi=110, format="png")
+    _finish_pair_plot(fig, ax, pair, keys, path, "trace (sorted by the difference)",
+                      f"elpd_i({pair['a']}) − elpd_i({pair['b']})")
 
 
 def _plot_steps(idatas: dict, pair: dict, keys, path: Path) -> None:
@@ -676,12 +684,8 @@ def _plot_steps(idatas: dict, pair: dict, keys, path: Path) -> None:
         se = c.std(0, ddof=1) / np.sqrt(c.shape[0]) if c.shape[0] > 1 else 0 * m
         ax.plot(t, m, color=col[g], label=g or None)
         ax.fill_between(t, m - se, m + se, color=col[g], alpha=0.2, lw=0)
-    ax.axhline(0.0, color="0.6", lw=1)
-    ax.set_xlabel("step t")
-    ax.set_ylabel(f"mean Σ_(u≤t) ℓ_u({pair['a']}) − ℓ_u({pair['b']})")
-    if any(keys):
-        ax.legend(fontsize=8, title=pair.get("group_by"))
-    fig.savefig(path, dpi=110, format="png")
+    _finish_pair_plot(fig, ax, pair, keys, path, "step t",
+                      f"mean Σ_(u≤t) ℓ_u({pair['a']}) − ℓ_u({pair['b']})")
 
 
 # ---------------------------------------------------------------------------- CLI
