@@ -509,6 +509,14 @@ class CIRLGame:
         return self.reward.device
 
     @property
+    def transitions_ignore_robot(self) -> bool:
+        """Whether T(s' | s, a_H, a_R) is the same for every a_R (e.g. an observer game,
+        whose robot only guesses θ): a trace may then leave a_R out and have it replayed,
+        and the planner's recursion may expand one a_R (``robot_inert``)."""
+        ns, p = self.next_state, self.next_prob
+        return bool((ns == ns[:, :, :1]).all() and (p == p[:, :, :1]).all())
+
+    @property
     def is_deterministic(self) -> bool:
         return self.next_state.shape[-1] == 1
 

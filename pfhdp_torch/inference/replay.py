@@ -81,15 +81,10 @@ def _replay(robot, traces) -> list[torch.Tensor]:
     trace of one game at once (one planner evaluation per step over the traces alive)."""
     game = robot.game
     dev = game.device
-    n = len(traces)
-    lengths = torch.tensor([t.num_steps for t in traces])
-    T = int(lengths.max())
-    states = torch.zeros(n, T, dtype=torch.long)
-    act_h = torch.zeros(n, T, dtype=torch.long)
-    for k, t in enumerate(traces):
-        states[k, : t.num_steps] = t.states
-        act_h[k, : t.num_steps] = t.actions_h
-    states, act_h = states.to(dev), act_h.to(dev)
+    ts = TraceSet(traces, game)
+    states, _, act_h, _ = ts.padded()  # [trace, time], on the game's device
+    lengths = ts.lengths.cpu()
+    n, T = states.shape
     belief = robot.prior.to(game.dtype).expand(n, -1).clone()  # b_R⁽⁰⁾ = P(θ) [trace, Θ]
     act_r = torch.zeros(n, T, dtype=torch.long, device=dev)
     with torch.no_grad():

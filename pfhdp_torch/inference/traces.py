@@ -754,13 +754,6 @@ def _check_meta(tid: str, meta: _Meta, TH: int | None, problems: _Problems,
     return theta
 
 
-def transitions_ignore_robot(game: CIRLGame) -> bool:
-    """Whether T(s' | s, a_H, a_R) is the same for every a_R (e.g. an observer game, whose
-    robot only guesses θ): then a trace may leave a_R out and have it replayed."""
-    ns, p = game.next_state, game.next_prob
-    return bool((ns == ns[:, :, :1]).all() and (p == p[:, :, :1]).all())
-
-
 def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | None,
                    order: torch.Tensor, lengths: torch.Tensor, thetas: list[int | None],
                    game: CIRLGame, problems: _Problems) -> None:
@@ -786,7 +779,7 @@ def _validate_rows(rows: _Rows, cols_all: torch.Tensor, rewards: torch.Tensor | 
     no_r = torch.zeros(n, dtype=torch.bool)
     if rows.no_action_r:
         no_r = torch.tensor([i in rows.no_action_r for i in order_l], dtype=torch.bool)
-    bad_no_r = no_r & (not transitions_ignore_robot(game))
+    bad_no_r = no_r & (not game.transitions_ignore_robot)
     prev = torch.roll(torch.arange(n), 1)  # row before (meaningful where not first)
     expected = torch.where(first, 0, step[prev] + 1)
     bad_step = step != expected

@@ -1341,10 +1341,8 @@ def _is_robot_inert(game: CIRLGame) -> bool:
     """:attr:`BeliefSpacePlanner.robot_inert` of a game (``PFHDP_ROBOT_INERT=0``: never)."""
     import os
 
-    if os.environ.get("PFHDP_ROBOT_INERT", "1") == "0" or game.num_actions_r == 1:
-        return False
-    ns, p = game.next_state, game.next_prob
-    if not (bool((ns == ns[:, :, :1]).all()) and bool((p == p[:, :, :1]).all())):
+    if (os.environ.get("PFHDP_ROBOT_INERT", "1") == "0" or game.num_actions_r == 1
+            or not game.transitions_ignore_robot):
         return False
     r = game.reward.detach()
     d = r - r[:, :, :1]  # r(·, a_R) − r(·, a_R = 0): must not depend on a_H
